@@ -9,8 +9,9 @@ the reason asks for it. Settings are staged with :meth:`GoalRunner.stage` from a
 and applied at the top of the next cycle; controller status and wrench samples are pushed
 in with :meth:`GoalRunner.on_status` and :meth:`GoalRunner.on_sample`. Status messages are
 judged by their stamp: one stamped before the goal started never ends it. ``loop_mode``
-``waiting`` waits for each increment's move; ``streaming`` keeps up to ``queue_depth`` in
-flight (:mod:`ff_control.streaming`, which also holds the release hold of both modes).
+(resolved per goal, :func:`~ff_control.guiding.resolve_loop_mode`): ``waiting``
+(:mod:`ff_control.waiting`) or ``streaming`` (:mod:`ff_control.streaming`, also the release
+hold of both modes).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from typing import Protocol
 import numpy as np
 
 from ff_control.averager import SampleAverager
-from ff_control.errors import LoopEnded
+from ff_control.errors import ControlError, LoopEnded
+from ff_control.guiding import STREAMING, resolve_loop_mode
 from ff_control.kinematics import Kinematics
 from ff_control.loop import (
     HOLD_REASONS,
@@ -37,6 +39,7 @@ from ff_control.loop import (
 )
 from ff_control.mover import Clock, MoveCall, Mover, SystemClock
 from ff_control.streaming import POLL, StreamingMoves
+from ff_control.waiting import WaitingMoves
 
 FAILURE_GRACE = 0.3  # [s] a failed move waits this long for the status to say "lost"
 
@@ -93,8 +96,9 @@ class _Run:
     """One accepted goal: its loop and how it ended (set from any thread)."""
 
     def __init__(self, goal: Goal, handle: GoalHandle, loop: ForceFeedbackLoop,
-                 started: float, started_ns: int) -> None:
+                 started: float, started_ns: int, loop_mode: str) -> None:
         self.goal = goal
+        self.loop_mode = loop_mode      # the mode it runs in: waiting or streaming
         self.handle = handle
         self.loop = loop
         self.started = started          # [s] monotonic
@@ -115,7 +119,7 @@ class _Run:
         self.wake.set()
 
 
-class GoalRunner(StreamingMoves):
+class GoalRunner(StreamingMoves, WaitingMoves):
     """Runs /force_feedback goals one at a time (see the module docstring).
 
     Args:
@@ -205,12 +209,21 @@ class GoalRunner(StreamingMoves):
         if self._run is not None:
             return "another force-feedback goal is running (one at a time; cancel it first)"
         try:
-            ForceFeedbackLoop(self.kinematics, LoopSettings.from_config(self.config),
-                              goal.mode, goal.setpoint_force, goal.setpoint_torque,
-                              goal.duration)
+            self._make_loop(goal, self.config)
         except LoopEnded as ended:
             return ended.message
         return None
+
+    def _make_loop(self, goal: Goal, config) -> tuple[ForceFeedbackLoop, str]:
+        """The goal's loop and the loop mode it runs in (``auto`` resolved for this goal)."""
+        try:
+            loop_mode, law = resolve_loop_mode(config.loop_mode, goal.mode == MODE_POSITION,
+                                               goal.setpoint)
+        except ControlError as err:
+            raise LoopEnded(Reason.REJECTED, str(err)) from err
+        return ForceFeedbackLoop(self.kinematics, LoopSettings.from_config(config), goal.mode,
+                                 goal.setpoint_force, goal.setpoint_torque, goal.duration,
+                                 law), loop_mode
 
     def stop(self, why: str) -> None:
         """End the running goal (e.g. at shutdown): it holds the robot and returns."""
@@ -224,12 +237,10 @@ class GoalRunner(StreamingMoves):
         """Run ``goal`` to its end on this thread and return how it ended."""
         config = self._take_staged()
         try:
-            loop = ForceFeedbackLoop(self.kinematics, LoopSettings.from_config(config),
-                                     goal.mode, goal.setpoint_force, goal.setpoint_torque,
-                                     goal.duration)
+            loop, loop_mode = self._make_loop(goal, config)
         except LoopEnded as ended:
             return Outcome(Reason(ended.reason), ended.message)
-        run = _Run(goal, handle, loop, self.clock.monotonic(), self.clock.now_ns())
+        run = _Run(goal, handle, loop, self.clock.monotonic(), self.clock.now_ns(), loop_mode)
         with self._run_lock:
             if self._run is not None:
                 return Outcome(Reason.REJECTED, "rejected: another force-feedback goal is "
@@ -267,43 +278,20 @@ class GoalRunner(StreamingMoves):
         mode_name = "position" if goal.mode == MODE_POSITION else "orientation"
         self.log.info(f"force feedback started: {mode_name} mode, set point "
                       f"{run.setpoint.round(3).tolist()}, duration {goal.duration} s, "
-                      f"loop on the {config.loop_location}")
+                      f"loop on the {config.loop_location}, {run.loop_mode} "
+                      f"({run.loop.law} law)")
         ended = self._wait_status(run)
         if ended is not None:
             return ended
         if config.loop_location == "controller":
             return self._run_on_controller(run)
         try:
-            if config.loop_mode == "streaming":
+            if run.loop_mode == STREAMING:
                 self.averager.notify = run.wake      # every sample may start a cycle
                 return self._run_streaming(run)
             return self._run_waiting(run)
         finally:
             self.averager.notify = None
-
-    def _run_waiting(self, run: _Run) -> LoopEnded:
-        """Each increment waits for its move (wait_for_completion); then N fresh samples."""
-        loop = run.loop
-        self.averager.reset(self.clock.now_ns())
-        while True:
-            cycle_start = self.clock.monotonic()
-            ended = self._wait_samples(run, self._config.average_samples)
-            if ended is not None:
-                return ended
-            self._apply_staged(loop)
-            try:
-                increment = loop.step(self._observation(run))
-            except LoopEnded as ended:
-                return ended
-            if not increment.is_zero:
-                ended = self._move(run, increment)
-                if ended is not None:
-                    return ended
-                self.averager.reset(self.clock.now_ns())  # the next error: samples after it
-            run.handle.publish_feedback(loop.cycles, increment.error, increment.target)
-            ended = self._sleep_until(run, cycle_start + self._config.cycle_period)
-            if ended is not None:
-                return ended
 
     # -- waiting ----------------------------------------------------------------------------
 
@@ -362,14 +350,6 @@ class GoalRunner(StreamingMoves):
             return ended
         return None
 
-    def _wait_samples(self, run: _Run, count: int) -> LoopEnded | None:
-        self.averager.want(count)
-        while True:
-            ended = self._pending_end(run)
-            if ended is not None or self.averager.count >= count:
-                return ended
-            self.averager.wait(POLL)   # set by the count-th sample; ends within POLL
-
     def _sleep_until(self, run: _Run, deadline: float) -> LoopEnded | None:
         while True:
             ended = self._pending_end(run)
@@ -378,54 +358,6 @@ class GoalRunner(StreamingMoves):
             self._wait_wake(run, min(POLL, max(0.0, deadline - self.clock.monotonic())))
 
     # -- moving -----------------------------------------------------------------------------
-
-    def _move(self, run: _Run, increment) -> LoopEnded | None:
-        """Send one increment; wait for it unless wait_for_completion is off."""
-        config = self._config
-        if not self.mover.move_ready():
-            return LoopEnded(Reason.MOVE_FAILED, "the bridge's /kawasaki/move is not available")
-        previous = self._last_call
-        if previous is not None and not config.wait_for_completion:
-            if not previous.event.is_set():
-                return None          # not waiting, but never stacking increments either
-            failed = previous.failure()
-            if failed:
-                return self._move_failure(f"previous move failed: {failed}")
-        if run.ended is not None:
-            return run.ended      # ended (and held) by the sample thread: send nothing more
-        self.moves_sent += 1
-        self.log.debug(f"move #{self.moves_sent}: kind {increment.kind} "
-                       f"{np.round(increment.target, 6).tolist()}")
-        call = self._send(run, increment)
-        if not config.wait_for_completion:
-            return None
-        deadline = self.clock.monotonic() + config.move_timeout + 1.0
-        self.averager.notify = run.wake     # the release watch judges every sample
-        try:
-            while not call.event.is_set():
-                ended = self._pending_end(run)
-                if ended is not None:
-                    return ended
-                if self.clock.monotonic() > deadline:
-                    return LoopEnded(Reason.MOVE_FAILED, f"increment not completed within "
-                                                         f"{config.move_timeout + 1.0:.1f} s")
-                self._watch_release(run)
-                self._wait_wake(run)
-        finally:
-            self.averager.notify = None
-        run.flight = [f for f in run.flight if f[0] is not call]
-        if call.released:
-            return None           # stopped by our own hold: the operator let go
-        if call.busy:             # dropped by the controller (e.g. still stopping after a
-            run.busy_drops += 1   # release hold): not executed, the next cycle sends anew
-            return None
-        if call.error is not None:
-            return self._move_failure(f"move failed: {call.error}")
-        result = call.result
-        if not result.success:
-            return self._move_failure(f"move refused (reply {result.reply_code}): "
-                                      f"{result.message}")
-        return None
 
     def _connected(self) -> bool:
         status = self._status
@@ -443,31 +375,6 @@ class GoalRunner(StreamingMoves):
         return LoopEnded(Reason.MOVE_FAILED, message)
 
     # -- the controller-side loop (seed's split) --------------------------------------------
-
-    def _run_on_controller(self, run: _Run) -> LoopEnded:
-        config = self._config
-        loop = run.loop
-        ok, message = self.mover.controller_loop(
-            run.goal.mode, list(config.kp_force) + list(config.kp_moment[1:]),
-            list(config.ki_force) + list(config.ki_moment[1:]))
-        if not ok:
-            return LoopEnded(Reason.MOVE_FAILED, f"controller-side loop not started: {message}")
-        run.stream_error = True
-        try:
-            while True:
-                ended = self._sleep_until(
-                    run, self.clock.monotonic() + max(self._config.cycle_period, 0.02))
-                if ended is not None:
-                    return ended
-                obs = self._observation(run)
-                self.averager.reset(self.clock.now_ns())
-                loop.cycles += 1
-                run.handle.publish_feedback(loop.cycles, loop.error(obs), np.zeros(6))
-        finally:
-            run.stream_error = False
-            ok, message = self.mover.controller_loop(None, [], [])
-            if not ok:
-                self.log.error(f"controller-side loop stop failed: {message}")
 
     # -- the end ----------------------------------------------------------------------------
 

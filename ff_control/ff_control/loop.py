@@ -22,6 +22,7 @@ import numpy as np
 from ff_control import params
 from ff_control.compensation import PROJECTION_SEED, reduced_moments_seed
 from ff_control.errors import KinematicsError, LoopEnded
+from ff_control.guiding import AdmittanceLaw, GuidingSettings
 from ff_control.kinematics import Kinematics
 from ff_control.pi import WindowPI
 
@@ -29,6 +30,8 @@ _log = logging.getLogger(__name__)
 
 MODE_POSITION = 0
 MODE_ORIENTATION = 1
+LAW_PI = "pi"                 # the window PI per cycle (waiting mode, orientation mode)
+LAW_ADMITTANCE = "admittance"  # flange speed per newton, streamed (ff_control.guiding)
 KIND_JOINTS_RELATIVE = 3
 KIND_FLANGE_RELATIVE = 8
 #: The wire's resolution of a relative move (DESIGN.md, Com 3 and 8): 0.01 mm, 0.01 deg.
@@ -87,6 +90,16 @@ class LoopSettings:
     moment_limit: float = _DEFAULTS["moment_limit"]
     sensor_timeout: float = _DEFAULTS["sensor_timeout"]
     moment_projection: str = _DEFAULTS["moment_projection"]
+    admittance: float = _DEFAULTS["admittance"]
+    guide_speed_max: float = _DEFAULTS["guide_speed_max"]
+    stream_accel: float = _DEFAULTS["stream_accel"]
+    blend_accuracy: float = _DEFAULTS["blend_accuracy"]
+
+    @property
+    def guiding(self) -> GuidingSettings:
+        """The admittance law's settings (position mode, streamed)."""
+        return GuidingSettings(self.admittance, self.guide_speed_max, self.stream_accel,
+                               self.blend_accuracy, self.deadband_force)
 
     @classmethod
     def from_config(cls, config) -> LoopSettings:
@@ -152,14 +165,17 @@ class ForceFeedbackLoop:
         setpoint_force: wrench force the tool is to exert, base_link [N].
         setpoint_torque: torque the tool is to exert, base_link [N·m].
         duration: run time [s]; 0 until cancelled.
+        law: LAW_PI (an increment of kp·e + ki·Σe per cycle) or LAW_ADMITTANCE (position
+            mode only: the increment whose blended stream moves the flange at
+            ``admittance`` × the error, for the streaming loop mode).
 
     Raises:
-        LoopEnded: REJECTED for an invalid mode, duration or set point.
+        LoopEnded: REJECTED for an invalid mode, law, duration or set point.
     """
 
     def __init__(self, kinematics: Kinematics, settings: LoopSettings, mode: int,
                  setpoint_force=(0.0, 0.0, 0.0), setpoint_torque=(0.0, 0.0, 0.0),
-                 duration: float = 0.0) -> None:
+                 duration: float = 0.0, law: str = LAW_PI) -> None:
         self.kinematics = kinematics
         self.mode = int(mode)
         self.setpoint_force = np.array(setpoint_force, dtype=float)
@@ -174,8 +190,14 @@ class ForceFeedbackLoop:
         if not (np.all(np.isfinite(self.setpoint_force))
                 and np.all(np.isfinite(self.setpoint_torque))):
             raise LoopEnded(Reason.REJECTED, "set point must be finite")
+        if law not in (LAW_PI, LAW_ADMITTANCE) or (law == LAW_ADMITTANCE
+                                                   and self.mode != MODE_POSITION):
+            raise LoopEnded(Reason.REJECTED, f"law {law!r} in mode {self.mode}: the "
+                                             "admittance law is for position mode only")
+        self.law = law
         self.settings = settings
         self.pi = self._make_pi(settings)
+        self.guide = AdmittanceLaw(settings.guiding) if law == LAW_ADMITTANCE else None
         self.cycles = 0
         self.last_error = np.zeros(6)
         self._check_setpoint(settings)
@@ -211,6 +233,8 @@ class ForceFeedbackLoop:
             pi.max_step[:] = settings.max_step_angular if settings.clamp_steps else np.inf
         pi.anti_windup = settings.anti_windup
         pi.reset_integral = settings.integral_reset
+        if self.guide is not None:
+            self.guide = AdmittanceLaw(settings.guiding)
 
     # -- checks -----------------------------------------------------------------------------
 
@@ -307,6 +331,16 @@ class ForceFeedbackLoop:
         jac = kin.jacobian(joints, "ft_sensor")
         return jac.T @ np.concatenate([np.zeros(3), moment])
 
+    def _position_step(self, error: np.ndarray) -> np.ndarray:
+        if self.guide is None:
+            return self.pi.step(error)
+        step = self.guide.step(error)
+        largest = float(np.max(np.abs(step)))
+        limit = self.settings.max_step_linear
+        if self.settings.clamp_steps and largest > limit:
+            step = step * (limit / largest)     # the clamp keeps the push's direction
+        return step
+
     def step(self, obs: Observation) -> Increment:
         """Run one cycle: checks, PI, limit check of the increment.
 
@@ -324,7 +358,7 @@ class ForceFeedbackLoop:
         s = self.settings
         target = np.zeros(6)
         if self.mode == MODE_POSITION:
-            target[:3] = self.pi.step(driving[:3])
+            target[:3] = self._position_step(driving[:3])
             target[:3] = np.round(target[:3] / WIRE_LENGTH) * WIRE_LENGTH
             limit, unit, scale = s.step_limit_linear, "mm", 1e3
             kind = KIND_FLANGE_RELATIVE

@@ -63,16 +63,30 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     # Loop
     _p("loop_location", "str", "pc", "pc: PI here, increments via /kawasaki/move; "
        "controller: seed's split (Com 4/6/7)", choices=("pc", "controller")),
-    _p("loop_mode", "str", "waiting", "waiting: each increment waits for its move (the "
+    _p("loop_mode", "str", "auto", "waiting: each increment waits for its move (the "
        "seed's pattern); streaming: the next increment goes out while the previous one runs, "
-       "at most queue_depth in flight, the controller blends them",
-       choices=("waiting", "streaming")),
+       "at most queue_depth in flight, the controller blends them (position mode: the "
+       "admittance law); auto: streaming for position-mode goals with a zero set point "
+       "(hand guiding), waiting where a set point is regulated (contact) or in orientation "
+       "mode", choices=("waiting", "streaming", "auto")),
     _p("queue_depth", "int", 2, "streaming: increments in flight at most (the running move "
        "plus the waiting ones; DESIGN.md: the controller queues one waiting move)", 1, 2),
     _p("wait_for_completion", "bool", True, "waiting mode: each increment waits for its move "
        "to complete (false: not waited for, never stacked either)"),
     _p("cycle_period", "float", 0.02, "[s] shortest time between increments", 0.0, 1.0),
     _p("average_samples", "int", 10, "wrench samples averaged as the loop's input", 1, 1000),
+    _p("admittance", "float", 0.006, "[m/s per N] streamed position mode: flange speed per "
+       "newton of force error beyond deadband_force (the admittance the operator feels)",
+       0.0, 0.02, live=True),
+    _p("guide_speed_max", "float", 0.2, "[m/s] streamed position mode: the largest flange "
+       "speed asked for (the step clamp max_step_linear may cap it lower)", 0.001, 0.25,
+       live=True),
+    _p("stream_accel", "float", 4.0, "[m/s^2] the controller's linear acceleration of a "
+       "relative move: must equal the bridge's Com 5 (accel % x min(mech speed, 8 m/s) x "
+       "speed % / 0.1 s; ff_control.guiding.linear_accel)", 0.01, 80.0),
+    _p("blend_accuracy", "float", 0.001, "[m] the controller's blend radius (ffcell.as "
+       "ACCURACY 1): a queued move starts where the running one has this much path left",
+       0.0, 0.05),
     _p("kp_force", "float_array", [1.5e-4] * 3, "[m/N] per cycle, X Y Z", 0.0, 1e-3, length=3,
        live=True),
     _p("ki_force", "float_array", [1e-6] * 3, "[m/N] per cycle, times the window sum",
@@ -96,10 +110,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        0.0, 5.0, live=True),
     _p("clamp_steps", "bool", True, "clamp each increment to max_step_*; off (seed-style, "
        "logged) still aborts beyond step_limit_*", live=True),
-    _p("max_step_linear", "float", 0.002, "[m] per cycle and axis", 1e-5, 0.01, live=True),
+    _p("max_step_linear", "float", 0.01, "[m] per cycle and axis (streamed: the admittance "
+       "law's steps, ~6 mm at 20 N; waiting: kp x error)", 1e-5, 0.01, live=True),
     _p("max_step_angular", "float", math.radians(0.5), "[rad] per cycle and joint",
        1e-5, math.radians(2.0), live=True),
-    _p("step_limit_linear", "float", 0.01, "[m] an increment beyond this aborts the goal",
+    _p("step_limit_linear", "float", 0.02, "[m] an increment beyond this aborts the goal",
        1e-4, 0.05),
     _p("step_limit_angular", "float", math.radians(5.0), "[rad] an increment beyond this "
        "aborts the goal", 1e-4, math.radians(10.0)),

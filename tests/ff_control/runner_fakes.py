@@ -128,8 +128,11 @@ class Sensor:
 
 
 def make(**overrides):
+    # The PI runs in the waiting mode with the 2 mm clamp unless a test asks otherwise
+    # (config/cell.yaml's default is auto: hand guiding streams with the admittance law).
     values = {"average_samples": 2, "cycle_period": 0.0, "status_timeout": 0.5,
-              "move_timeout": 2.0, "ki_force": [0.0] * 3}
+              "move_timeout": 2.0, "ki_force": [0.0] * 3, "loop_mode": "waiting",
+              "max_step_linear": 0.002, "step_limit_linear": 0.01}
     values.update(overrides)
     config = params.validate(values)
     averager = SampleAverager()

@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from ff_control.errors import LoopEnded
+from ff_control.guiding import step_for_speed
 from ff_control.kinematics import Kinematics
 from ff_control.loop import (
     KIND_FLANGE_RELATIVE,
     KIND_JOINTS_RELATIVE,
+    LAW_ADMITTANCE,
     MODE_ORIENTATION,
     MODE_POSITION,
     WIRE_ANGLE,
@@ -56,7 +58,7 @@ def test_position_setpoint_settles_where_force_is_minus_setpoint(kin):
 
 
 def test_position_step_is_clamped(kin):
-    loop = ForceFeedbackLoop(kin, LoopSettings(), MODE_POSITION)
+    loop = ForceFeedbackLoop(kin, LoopSettings(max_step_linear=0.002), MODE_POSITION)
     inc = loop.step(obs(force=(100.0, -100.0, 0)))
     np.testing.assert_allclose(inc.target[:2], [0.002, -0.002])
 
@@ -65,7 +67,7 @@ def test_unclamped_step_beyond_step_limit_ends(kin):
     settings = LoopSettings(clamp_steps=False, kp_force=(1e-3,) * 3)
     loop = ForceFeedbackLoop(kin, settings, MODE_POSITION)
     with pytest.raises(LoopEnded) as ended:
-        loop.step(obs(force=(15.0, 0, 0)))
+        loop.step(obs(force=(25.0, 0, 0)))     # 25 mm > step_limit_linear 20 mm
     assert ended.value.reason == Reason.JOINT_LIMIT and "step limit" in ended.value.message
 
 
@@ -194,3 +196,27 @@ def test_let_go_judges_the_axes_that_move(kin):
                               joints_moving)
     assert turning.let_go(obs(newest_force=(0, 0, 0), newest_reduced=(0,) * 5 + (0.01,)),
                           joints_moving)
+
+
+def test_the_admittance_law_steps_for_the_stream_speed_and_the_clamp_keeps_its_direction(kin):
+    settings = LoopSettings(max_step_linear=0.01)
+    loop = ForceFeedbackLoop(kin, settings, MODE_POSITION, law=LAW_ADMITTANCE)
+    inc = loop.step(obs(force=(20.0, 0, 0)))
+    speed = settings.admittance * (20.0 - settings.deadband_force)
+    expected = step_for_speed(speed, settings.stream_accel, settings.blend_accuracy)
+    np.testing.assert_allclose(inc.target[:3], [expected, 0, 0], atol=WIRE_LENGTH / 2)
+    clamped = ForceFeedbackLoop(kin, LoopSettings(max_step_linear=0.002), MODE_POSITION,
+                                law=LAW_ADMITTANCE).step(obs(force=(30.0, -40.0, 0)))
+    np.testing.assert_allclose(clamped.target[:3], [0.0015, -0.002, 0.0], atol=WIRE_LENGTH)
+
+
+def test_the_admittance_law_stops_an_axis_the_operator_let_go(kin):
+    loop = ForceFeedbackLoop(kin, LoopSettings(), MODE_POSITION, law=LAW_ADMITTANCE)
+    inc = loop.step(obs(force=(20.0, 20.0, 0), newest_force=(0.1, 20.0, 0)))
+    assert inc.target[0] == 0.0 and inc.target[1] > 0.0
+
+
+def test_the_admittance_law_is_refused_in_orientation_mode(kin):
+    with pytest.raises(LoopEnded) as ended:
+        ForceFeedbackLoop(kin, LoopSettings(), MODE_ORIENTATION, law=LAW_ADMITTANCE)
+    assert ended.value.reason == Reason.REJECTED

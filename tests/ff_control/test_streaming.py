@@ -11,7 +11,8 @@ import pytest
 from runner_fakes import POSITION, WORK, Running, Sensor, make, wait_for
 
 from ff_control.goal_runner import Goal
-from ff_control.loop import MODE_ORIENTATION, MODE_POSITION, Reason
+from ff_control.guiding import step_for_speed
+from ff_control.loop import MODE_ORIENTATION, MODE_POSITION, WIRE_LENGTH, Reason
 from ff_control.mover import MoveResult
 
 
@@ -293,3 +294,43 @@ def test_streaming_never_acts_on_old_samples():
         wait_for(lambda: len(mover.calls) >= 2)
         run.handle.cancel = True
         assert run.result().reason == Reason.CANCELLED
+
+
+def test_auto_streams_a_hand_guiding_goal_in_admittance_steps():
+    runner, mover, averager = make(loop_mode="auto", max_step_linear=0.01)
+    mover.behaviour = "pending"
+    with Sensor(averager, runner) as sensor:
+        sensor.wrench[0] = 20.0
+        run = Running(runner, POSITION)
+        wait_for(lambda: len(mover.calls) >= 2)     # the second goes out before the first ends
+        assert len(mover.pending()) == 2
+        run.handle.cancel = True
+        for call in mover.pending():
+            mover.complete(call)
+        assert run.result().reason == Reason.CANCELLED
+    config = runner.config
+    expected = step_for_speed(config.admittance * (20.0 - config.deadband_force),
+                              config.stream_accel, config.blend_accuracy)
+    steps = [e[2] for e in mover.events if e[0] == "move"]
+    assert expected > 0.004          # far beyond the PI's 3 mm per cycle at 20 N
+    for step in steps:
+        np.testing.assert_allclose(step, [expected, 0, 0, 0, 0, 0], atol=WIRE_LENGTH / 2)
+
+
+def test_auto_waits_for_each_move_where_a_set_point_is_regulated():
+    runner, mover, averager = make(loop_mode="auto")
+    mover.behaviour = "pending"
+    contact = Goal(MODE_POSITION, setpoint_force=(0.0, 0.0, -10.0))
+    with Sensor(averager, runner):
+        run = Running(runner, contact)
+        wait_for(lambda: mover.calls)
+        time.sleep(0.1)                        # many samples: still the one move
+        assert len(mover.calls) == 1
+        mover.complete(mover.calls[0])
+        wait_for(lambda: len(mover.calls) >= 2)
+        run.handle.cancel = True
+        mover.complete(mover.calls[1])
+        assert run.result().reason == Reason.CANCELLED
+    first = [e[2] for e in mover.events if e[0] == "move"][0]
+    # the PI's low gain: kp x error per cycle, 1.5 mm down for the 10 N asked
+    np.testing.assert_allclose(first[:3], [0.0, 0.0, -1.5e-4 * 10.0], atol=WIRE_LENGTH / 2)

@@ -1,0 +1,187 @@
+"""The admittance law and the blended stream's speed (ff_control.guiding).
+
+The stream model is checked against the simulated controller's own motion planner
+(sim_cell.robot.SimRobot on a fake clock: trapezoid per move, CP blending at the accuracy),
+so the law sizes its steps for the arm the cell really runs, not for our reading of it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from ff_control.errors import ControlError
+from ff_control.guiding import (
+    AdmittanceLaw,
+    GuidingSettings,
+    check_stream_accel,
+    linear_accel,
+    resolve_loop_mode,
+    step_for_speed,
+    stream_period,
+    stream_speed,
+)
+from sim_cell.robot import SimRobot, SpeedSettings
+from support import CELL_YAML
+
+WORK = np.radians([0.0, 0.0, -90.0, 0.0, -90.0, 0.0])
+ACCURACY = 0.001
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def simulated_stream(step: float, accel_percent: float, count: int = 12):
+    """Blend ``count`` equal +X steps on the simulated arm; return (times, x) and blend times.
+
+    Each next move is blended in at the running move's blend point, as the D71 emulator's
+    queue does when the waiting move is there in time.
+    """
+    clock = FakeClock()
+    robot = SimRobot(WORK, clock=clock)
+    robot.set_speed(SpeedSettings(100.0, accel_percent, accel_percent, 1.0))
+    rotation, position = robot.flange_pose()
+    target = np.array(position, dtype=float)
+    target[0] += step
+    waypoints, length = robot.plan_linear(rotation, target)
+    motion = robot.start_path(waypoints, length)
+    blends = [clock.t]
+    times, xs = [], []
+    for _ in range(count - 1):
+        at = robot.blend_time(motion, ACCURACY)
+        while clock.t < at:
+            times.append(clock.t)
+            xs.append(robot.flange_pose()[1][0])
+            clock.t = min(at, clock.t + 0.001)
+        start = motion.target
+        target = target.copy()
+        target[0] += step
+        waypoints, length = robot.plan_linear(rotation, target, start=start)
+        motion = robot.blend_path(waypoints, length, at, motion)
+        blends.append(at)
+    return np.array(times), np.array(xs), np.array(blends)
+
+
+@pytest.mark.parametrize("step, accel_percent", [(0.0015, 100.0), (0.006, 40.0),
+                                                 (0.010, 10.0)])
+def test_the_stream_model_matches_the_simulated_arm(step, accel_percent):
+    accel = linear_accel(accel_percent, 100.0, 1000.0)
+    t, x, blends = simulated_stream(step, accel_percent)
+    period = float(np.median(np.diff(blends[2:])))
+    assert period == pytest.approx(stream_period(step, accel, ACCURACY), rel=0.03)
+    steady = (t >= blends[3]) & (t <= blends[-2])
+    speed = (x[steady][-1] - x[steady][0]) / (t[steady][-1] - t[steady][0])
+    assert speed == pytest.approx(stream_speed(step, accel, ACCURACY), rel=0.03)
+
+
+def test_a_short_step_streams_at_sqrt_a_s_and_a_long_one_dips_at_each_blend():
+    assert stream_speed(0.001, 10.0, ACCURACY) == pytest.approx(math.sqrt(10.0 * 0.001))
+    # beyond 2 x accuracy the next move starts only 1 mm before the end: slower than sqrt(as)
+    assert stream_speed(0.01, 1.0, ACCURACY) < 0.7 * math.sqrt(1.0 * 0.01)
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.02, 0.0894, 0.09, 0.117, 0.2])
+@pytest.mark.parametrize("accel", [1.0, 4.0, 10.0])
+def test_step_for_speed_inverts_stream_speed(speed, accel):
+    step = step_for_speed(speed, accel, ACCURACY)
+    if speed == 0.0:
+        assert step == 0.0
+    else:
+        assert stream_speed(step, accel, ACCURACY) == pytest.approx(speed, rel=1e-9)
+
+
+def test_linear_accel_is_the_controllers_formula():
+    assert linear_accel(100, 100, 1000) == pytest.approx(10.0)
+    assert linear_accel(40, 100, 1000) == pytest.approx(4.0)
+    assert linear_accel(100, 50, 8000) == pytest.approx(40.0)
+    with pytest.raises(ControlError, match=r"accel_percent = 0 outside \[1, 100\]"):
+        linear_accel(0, 100, 1000)
+
+
+def test_the_shipped_stream_accel_is_the_bridges_com5():
+    cell = yaml.safe_load(CELL_YAML.read_text())
+    bridge = cell["kawasaki_bridge"]["ros__parameters"]
+    ff = cell["ff_control"]["ros__parameters"]
+    check_stream_accel(ff["stream_accel"], bridge["accel_percent"], bridge["decel_percent"],
+                       bridge["speed_percent"], bridge["mech_speed_mm_s"])
+
+
+def test_a_stream_accel_other_than_com5_is_refused_with_both_values():
+    with pytest.raises(ControlError, match=r"stream_accel 10.0 m/s\^2 is not the bridge's "
+                                           r"Com 5 acceleration 4 m/s\^2 \(accel 40 %"):
+        check_stream_accel(10.0, 40, 40, 100, 1000)
+    with pytest.raises(ControlError, match="decel 100 % differs from accel 40 %"):
+        check_stream_accel(4.0, 40, 100, 100, 1000)
+
+
+def law(**overrides) -> AdmittanceLaw:
+    values = {"admittance": 0.006, "max_speed": 0.2, "accel": 4.0, "accuracy": ACCURACY,
+              "deadband": 0.5}
+    values.update(overrides)
+    return AdmittanceLaw(GuidingSettings(**values))
+
+
+def test_a_20_n_push_asks_for_admittance_times_the_force_beyond_the_deadband():
+    guide = law()
+    velocity = guide.speed(np.array([20.0, 0.0, 0.0]))
+    np.testing.assert_allclose(velocity, [0.006 * 19.5, 0.0, 0.0])
+    step = guide.step(np.array([20.0, 0.0, 0.0]))
+    assert step[0] > 0.0 and step[1] == step[2] == 0.0
+    assert stream_speed(step[0], 4.0, ACCURACY) == pytest.approx(0.117)
+    # its stream leaves the PC a blend interval of tens of ms to queue the next step
+    assert 0.04 < guide.period(np.array([20.0, 0.0, 0.0])) < 0.08
+
+
+def test_the_step_follows_the_push_direction_and_the_speed_is_capped():
+    guide = law(max_speed=0.05)
+    error = np.array([30.0, -40.0, 0.0])
+    step = guide.step(error)
+    np.testing.assert_allclose(step / np.linalg.norm(step), error / 50.0)
+    assert np.linalg.norm(guide.speed(error)) == pytest.approx(0.05)
+
+
+def test_inside_the_deadband_nothing_moves_and_the_law_keeps_no_state():
+    guide = law()
+    np.testing.assert_array_equal(guide.step(np.array([0.4, 0.2, 0.0])), np.zeros(3))
+    first = guide.step(np.array([20.0, 0.0, 0.0]))
+    guide.step(np.array([0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(guide.step(np.array([20.0, 0.0, 0.0])), first)
+    assert guide.period(np.zeros(3)) == math.inf
+
+
+@pytest.mark.parametrize("bad", [{"accel": 0.0}, {"accuracy": -1.0}, {"max_speed": 0.0},
+                                 {"admittance": -1.0}])
+def test_invalid_settings_are_refused(bad):
+    with pytest.raises(ControlError):
+        law(**bad)
+
+
+def test_a_non_finite_error_is_refused():
+    with pytest.raises(ControlError, match="3 finite values"):
+        law().step(np.array([math.nan, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("loop_mode, position, setpoint, expected", [
+    ("auto", True, (0, 0, 0, 0, 0, 0), ("streaming", "admittance")),
+    ("auto", True, (0, 0, -10, 0, 0, 0), ("waiting", "pi")),
+    ("auto", False, (0, 0, 0, 0, 0, 0), ("waiting", "pi")),
+    ("streaming", True, (0, 0, -10, 0, 0, 0), ("streaming", "admittance")),
+    ("streaming", False, (0, 0, 0, 0, 0, 0), ("streaming", "pi")),
+    ("waiting", True, (0, 0, 0, 0, 0, 0), ("waiting", "pi")),
+])
+def test_auto_streams_hand_guiding_and_waits_where_a_set_point_is_regulated(
+        loop_mode, position, setpoint, expected):
+    assert resolve_loop_mode(loop_mode, position, setpoint) == expected
+
+
+def test_an_unknown_loop_mode_is_refused():
+    with pytest.raises(ControlError, match="loop_mode 'fast' is not one of"):
+        resolve_loop_mode("fast", True, (0,) * 6)
