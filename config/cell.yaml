@@ -14,8 +14,8 @@ kawasaki_bridge:
     reconnect_max: 5.0                # [s] longest back-off
     move_timeout: 10.0                # [s] default Move goal timeout
     state_publish_rate: 100.0         # [Hz] /joint_states, /flange_pose, /kawasaki/status
-    accel_percent: 40                 # Com 5 Vec1 (= ff_control stream_accel 4 m/s^2: hand guiding)
-    decel_percent: 40                 # Com 5 Vec2 (= accel: a blended stream keeps its speed)
+    accel_percent: 30                 # Com 5 Vec1 (= ff_control stream_accel 3 m/s^2: hand guiding)
+    decel_percent: 30                 # Com 5 Vec2 (= accel: a blended stream keeps its speed)
     speed_percent: 100                # Com 5 Vec3
     mech_speed_mm_s: 1000             # Com 5 Vec4, mechanical speed [mm/s]
     reach: 1.0                        # [m] targets beyond this distance from the J1/J2 origin are refused
@@ -75,9 +75,9 @@ ff_control:
     wait_for_completion: true         # waiting mode: each increment waits for the move
     cycle_period: 0.02                # [s] shortest time between increments
     average_samples: 10               # moving window of wrench samples (after the last move)
-    admittance: 0.006                 # [m/s per N] streamed: flange speed per newton beyond the deadband
+    admittance: 0.0055                # [m/s per N] streamed: flange speed per newton beyond the deadband
     guide_speed_max: 0.2              # [m/s] streamed: fastest flange speed asked for (<= 0.25)
-    stream_accel: 4.0                 # [m/s^2] = kawasaki_bridge Com 5: 1 m/s x 100 % / 0.1 s x 40 %
+    stream_accel: 3.0                 # [m/s^2] = kawasaki_bridge Com 5: 1 m/s x 100 % / 0.1 s x 30 %
     blend_accuracy: 0.001             # [m] ffcell.as ACCURACY 1
     kp_force: [0.00015, 0.00015, 0.00015]   # [m/N] per cycle (table 5 kN/m: 0.75 per cycle)
     ki_force: [0.000001, 0.000001, 0.000001] # [m/N] per cycle, times the window sum

@@ -75,13 +75,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "to complete (false: not waited for, never stacked either)"),
     _p("cycle_period", "float", 0.02, "[s] shortest time between increments", 0.0, 1.0),
     _p("average_samples", "int", 10, "wrench samples averaged as the loop's input", 1, 1000),
-    _p("admittance", "float", 0.006, "[m/s per N] streamed position mode: flange speed per "
+    _p("admittance", "float", 0.0055, "[m/s per N] streamed position mode: flange speed per "
        "newton of force error beyond deadband_force (the admittance the operator feels)",
        0.0, 0.02, live=True),
     _p("guide_speed_max", "float", 0.2, "[m/s] streamed position mode: the largest flange "
        "speed asked for (the step clamp max_step_linear may cap it lower)", 0.001, 0.25,
        live=True),
-    _p("stream_accel", "float", 4.0, "[m/s^2] the controller's linear acceleration of a "
+    _p("stream_accel", "float", 3.0, "[m/s^2] the controller's linear acceleration of a "
        "relative move: must equal the bridge's Com 5 (accel % x min(mech speed, 8 m/s) x "
        "speed % / 0.1 s; ff_control.guiding.linear_accel)", 0.01, 80.0),
     _p("blend_accuracy", "float", 0.001, "[m] the controller's blend radius (ffcell.as "

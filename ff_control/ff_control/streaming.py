@@ -11,6 +11,7 @@ waiting), each checked against the joints after all of them. Both loop modes use
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -77,6 +78,12 @@ class StreamingMoves:
         run.overtaken = [f[0] for f in pending if not f[0].accepted_at]
         run.release_holds += 1
         self.mover.hold("released: the operator let go, the queued increments are dropped")
+        last = self.averager.last_stamp_ns
+        # Once per release: where the release's time goes (sample stamp -> hold sent; the
+        # bench compares it with the hold's arrival at the D71).
+        self.log.info(f"release hold sent at monotonic {self.clock.monotonic():.4f} s, "
+                      f"{(self.clock.now_ns() - last) * 1e-6 if last else math.nan:.1f} ms "
+                      f"after the newest sample's stamp; {len(pending)} increments dropped")
 
     def _hold_overtaken(self, run: _Run) -> None:
         """Hold again when increments still on their way at a release hold reach the bridge."""

@@ -38,8 +38,11 @@ PROFILES = ("ideal", "d71_conservative")
 PROFILE_FILES = {"ideal": "d71_timing_ideal.yaml",
                  "d71_conservative": "d71_timing_conservative.yaml"}
 #: Loop modes of ff_control (parameter changes from config/cell.yaml) and the seed-style loop.
+#: ``auto`` is config/cell.yaml's default: hand guiding streams (the admittance law), a
+#: regulated set point (contact) waits; ``streaming`` streams contact too.
 MODES: dict[str, dict] = {"waiting": {"loop_mode": "waiting"},
                           "streaming": {"loop_mode": "streaming"},
+                          "auto": {"loop_mode": "auto"},
                           "controller": {"loop_location": "controller"}}
 #: The seed's loop: waits for each step, no clamp, no anti-windup, its integral kept after a
 #: release, no release check.
