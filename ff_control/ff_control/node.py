@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import gc
 import math
-import signal
 import sys
 import threading
 import time
@@ -44,6 +43,7 @@ from ff_control.loop import MODE_POSITION, Reason
 from ff_control.sensing import Pipeline, SensingNode
 from ff_interfaces.action import ForceFeedback
 from ff_params.ros import declare as declare_parameters
+from ff_shutdown import StopSignals
 
 READY_PERIOD = 0.05     # [s] readiness check until "ff_control ready"
 EXIT_CRASH = 3          # exit code after an uncaught exception (the robot was held)
@@ -303,23 +303,6 @@ def _goal_of(request) -> Goal:
 
 # -- main -----------------------------------------------------------------------------------
 
-class _Signals:
-    """SIGINT and SIGTERM set a flag the main loop polls (never raise inside rclpy's code)."""
-
-    def __init__(self) -> None:
-        self.received: str | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, signum, _frame) -> None:
-        self.received = signal.Signals(signum).name
-
-    @staticmethod
-    def ignore() -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
-
-
 def main(args=None) -> int:
     """Run ff_control until SIGINT/SIGTERM; 2 if its parameters are invalid, 3 after a crash.
 
@@ -329,7 +312,7 @@ def main(args=None) -> int:
     context go.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signals = _Signals()
+    signals = StopSignals()
     control = sensing = emergency = None
     executor = SingleThreadedExecutor()
     code = 0
@@ -348,17 +331,16 @@ def main(args=None) -> int:
         # Everything built so far lives as long as the process: keep it out of the cyclic
         # collector, whose full passes over it are pauses in the 1 kHz sample path.
         gc.freeze()
-        while rclpy.ok() and signals.received is None:
-            executor.spin_once(timeout_sec=SIGNAL_POLL)
-        if control is not None and signals.received is not None:
-            control.get_logger().info(f"{signals.received}: stopping")
+        received = signals.spin(executor, SIGNAL_POLL)
+        if received is not None:
+            control.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as err:  # noqa: BLE001 - anything uncaught: hold, say why, exit 3
         code = EXIT_CRASH
         _crashed(control, emergency, err)
     finally:
-        signals.ignore()
+        signals.start_cleanup()
         if control is not None:
             _stop_goal(control, executor, "ff_control is shutting down",
                        spin=code != EXIT_CRASH)

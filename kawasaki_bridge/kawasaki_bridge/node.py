@@ -15,9 +15,7 @@ enqueue and wait on events.
 
 from __future__ import annotations
 
-import faulthandler
 import math
-import signal
 import sys
 import threading
 import time
@@ -41,6 +39,7 @@ from ff_interfaces.action import Move
 from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from ff_params.ros import declare as declare_parameters
+from ff_shutdown import StopSignals
 from kawasaki_bridge import limits, trace
 from kawasaki_bridge import params as bridge_params
 from kawasaki_bridge import protocol as p
@@ -508,30 +507,6 @@ def _code(handle: CommandHandle) -> int:
     return Move.Result.REPLY_NONE if handle.reply_code is None else int(handle.reply_code)
 
 
-class _StopSignals:
-    """SIGINT and SIGTERM set a flag that the spin loop polls.
-
-    Never an exception raised from the handler: it would fire at any bytecode of the main
-    thread, also inside rclpy's executor between a lock's acquire and its ``with`` block
-    (CPython bpo-29988), and leave a lock taken that a goal thread then waits on forever
-    (once in CI the bridge did not exit within 20 s of a SIGINT under load).
-    """
-
-    def __init__(self) -> None:
-        self.received: str | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, signum, _frame) -> None:
-        self.received = signal.Signals(signum).name
-
-    @staticmethod
-    def ignore() -> None:
-        # A second Ctrl-C (or the SIGTERM a parent forwards) does not cut the clean-up.
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
-
-
 def main(args: list[str] | None = None) -> int:
     """Run the bridge until SIGINT/SIGTERM; 2 if a parameter is out of its range.
 
@@ -541,7 +516,7 @@ def main(args: list[str] | None = None) -> int:
     executor, the node and last the context go.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signals = _StopSignals()
+    signals = StopSignals()
     node = None
     executor = MultiThreadedExecutor(num_threads=4)
     try:
@@ -550,10 +525,9 @@ def main(args: list[str] | None = None) -> int:
         node.get_logger().info(
             f"D71 at {node.cfg['controller_host']}:{node.cfg['controller_port']}")
         print("kawasaki_bridge ready", flush=True)
-        while rclpy.ok() and signals.received is None:
-            executor.spin_once(timeout_sec=SIGNAL_POLL)
-        if signals.received is not None:
-            node.get_logger().info(f"{signals.received}: stopping")
+        received = signals.spin(executor, SIGNAL_POLL)
+        if received is not None:
+            node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (BridgeError, InvalidParameterValueException) as err:
@@ -561,11 +535,10 @@ def main(args: list[str] | None = None) -> int:
         print(f"kawasaki_bridge: {err}", file=sys.stderr, flush=True)
         return 2
     finally:
-        signals.ignore()
         # If the clean-up (or the interpreter's join of rclpy's worker threads after it)
         # ever hangs, every thread's stack goes to stderr and the process exits 1: a stuck
         # bridge is named, never silent (the D71's watchdog holds the robot meanwhile).
-        faulthandler.dump_traceback_later(STOP_LIMIT, exit=True)
+        signals.start_cleanup(limit=STOP_LIMIT)
         if node is not None:
             # The I/O thread first (pending commands fail, running goals wake and end),
             # then the executor's threads, the node, and last the context.

@@ -1,0 +1,83 @@
+"""SIGINT and SIGTERM as a flag that a node's main loop polls, and a limit on its clean-up.
+
+For the main() of a node whose own threads publish or wait outside the executor
+(kawasaki_bridge's D71 I/O thread, ff_control's goal thread). There rclpy's signal handler
+is not installed (``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``): it
+would shut the context down at the signal, while such a thread still publishes. Instead::
+
+    signals = StopSignals()
+    try:
+        ...build the nodes, add them to the executor...
+        received = signals.spin(executor, poll=0.05)
+    finally:
+        signals.start_cleanup(limit=12.0)
+        ...stop the threads, then the executor, the nodes and last the context...
+
+No rclpy here: the executor is anything with ``context.ok()`` and ``spin_once(timeout_sec)``.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import signal
+
+#: The signals that stop a node: Ctrl-C and a supervisor's SIGINT, then its SIGTERM.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set a flag (:attr:`received`); the handler never raises.
+
+    An exception raised from a signal handler (KeyboardInterrupt, rclpy's shutdown) fires at
+    any bytecode of the main thread, also inside rclpy's executor between a lock's acquire and
+    its ``with`` block (CPython bpo-29988): the lock stays taken and a thread that waits on it
+    then never ends (once in CI the bridge did not exit within 20 s of a SIGINT under load).
+    So the handler only records the signal, and the main loop, polling, stops in order.
+
+    Installing the handlers happens in the constructor: main thread only (Python runs
+    signal handlers there and refuses ``signal.signal`` elsewhere).
+
+    Attributes:
+        received: name of the stop signal that arrived ("SIGINT", "SIGTERM"), or None.
+    """
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        self.received = signal.Signals(signum).name
+
+    def spin(self, executor, poll: float) -> str | None:
+        """Spin ``executor`` until a stop signal arrives or its context is shut down.
+
+        Args:
+            executor: an rclpy executor (``context.ok()``, ``spin_once(timeout_sec)``).
+            poll: longest wait of one ``spin_once`` in [s], i.e. how late a signal is seen.
+
+        Returns:
+            The signal's name, or None when the context went down (or spin_once returned
+            because of it) without one.
+        """
+        while executor.context.ok() and self.received is None:
+            executor.spin_once(timeout_sec=poll)
+        return self.received
+
+    @staticmethod
+    def start_cleanup(limit: float | None = None) -> None:
+        """The process is stopping: further SIGINT/SIGTERM are ignored from now on.
+
+        A second Ctrl-C, or the SIGTERM a supervisor sends after its SIGINT, does not cut the
+        clean-up short (threads half stopped, the robot's last hold unsent).
+
+        Args:
+            limit: if given, a time limit on the rest of the process's life in [s]: once it
+                has passed, every thread's stack goes to stderr and the process exits with
+                code 1 (``faulthandler.dump_traceback_later``), so a stuck clean-up is named,
+                never silent.
+        """
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+        if limit is not None:
+            faulthandler.dump_traceback_later(limit, exit=True)
