@@ -306,9 +306,7 @@ class SimRobot:
     def set_joints(self, joints: np.ndarray) -> None:
         """Put the robot at ``joints`` [rad] at once (test set-up); ends any move."""
         q = np.asarray(joints, float).reshape(6)
-        violation = fs06n.limit_violation(q)
-        if violation:
-            raise MotionError(violation)
+        _check_limits(q)
         with self._lock:
             self._finish_locked(held=True)
             self._motion = Motion(q.reshape(1, 6).copy(), None, self._clock())
@@ -323,9 +321,7 @@ class SimRobot:
             MotionError: the target is outside the joint limits or the motor power is off.
         """
         q1 = np.asarray(target, float).reshape(6)
-        violation = fs06n.limit_violation(q1)
-        if violation:
-            raise MotionError(violation)
+        _check_limits(q1)
         with self._lock:
             self._check_power()
             q0 = self._motion.joints_at(self._clock())
@@ -392,11 +388,7 @@ class SimRobot:
         Raises:
             MotionError: a waypoint outside the joint limits or the motor power is off.
         """
-        wp = np.array(waypoints, dtype=float).reshape(-1, 6)
-        for q in wp[1:]:
-            violation = fs06n.limit_violation(q)
-            if violation:
-                raise MotionError(violation)
+        wp = _path_in_limits(waypoints)
         with self._lock:
             self._check_power()
             wp = np.vstack([self._motion.joints_at(self._clock()), wp[1:]])
@@ -428,11 +420,7 @@ class SimRobot:
                 the past or after ``onto`` ends, or the superposed path could leave the
                 joint limits (then the caller stops at the target instead).
         """
-        wp = np.array(waypoints, dtype=float).reshape(-1, 6)
-        for q in wp[1:]:
-            violation = fs06n.limit_violation(q)
-            if violation:
-                raise MotionError(violation)
+        wp = _path_in_limits(waypoints)
         with self._lock:
             self._check_power()
             now = self._clock()
@@ -551,6 +539,26 @@ class SimRobot:
             length = float(np.linalg.norm(self.nominal.forward(waypoints[-1])[1]
                                           - self.nominal.forward(waypoints[0])[1]))
         return Motion(waypoints.copy(), _TimeLaw(v, a, d), t0, length)
+
+
+def _check_limits(joints: np.ndarray) -> None:
+    """Raise MotionError (naming the joint, its value and its limits) outside the limits."""
+    violation = fs06n.limit_violation(joints)
+    if violation:
+        raise MotionError(violation)
+
+
+def _path_in_limits(waypoints: np.ndarray) -> np.ndarray:
+    """Return ``waypoints`` as an (n, 6) array [rad] after checking all but the first (the
+    start, which the caller replaces by the joints now or checks against the running move).
+
+    Raises:
+        MotionError: a waypoint outside the joint limits.
+    """
+    wp = np.array(waypoints, dtype=float).reshape(-1, 6)
+    for q in wp[1:]:
+        _check_limits(q)
+    return wp
 
 
 def _axis_angle(rotvec: np.ndarray) -> np.ndarray:
