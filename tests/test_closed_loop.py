@@ -378,7 +378,9 @@ def test_controller_side_loop(cell, at_work):
 def test_without_waiting_for_completion(cell, at_work):
     """wait_for_completion false: increments are not waited for, never stacked either."""
     op = at_work
-    assert op.set_parameters("ff_control", {"wait_for_completion": False})[0].successful
+    # a waiting-mode option: the default (auto) streams hand guiding
+    assert all(r.successful for r in op.set_parameters(
+        "ff_control", {"wait_for_completion": False, "loop_mode": "waiting"}))
     run = None
     try:
         run = op.start_goal(POSITION)
@@ -397,7 +399,8 @@ def test_without_waiting_for_completion(cell, at_work):
         op.release()
         if run is not None:
             stop(op, run)
-        assert op.set_parameters("ff_control", {"wait_for_completion": True})[0].successful
+        assert all(r.successful for r in op.set_parameters(
+            "ff_control", {"wait_for_completion": True, "loop_mode": "auto"}))
 
 
 def test_jacobian_projection_of_a_torque_about_the_tool(at_work):

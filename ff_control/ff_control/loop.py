@@ -331,6 +331,17 @@ class ForceFeedbackLoop:
         jac = kin.jacobian(joints, "ft_sensor")
         return jac.T @ np.concatenate([np.zeros(3), moment])
 
+    def _driving_error(self, obs: Observation, err: np.ndarray) -> np.ndarray:
+        """The error the law acts on: the average, or the newest sample's (admittance law).
+
+        The admittance law asks for a speed, not a step per cycle: the sensor's noise (1/8 N)
+        moves it by 0.7 mm/s, while the average of a window still filling at the push onset
+        asks for a token step (2 N of a 20 N push: 0.02 mm) that delays the first real one.
+        """
+        if self.guide is None or obs.newest_force_in_base is None:
+            return err
+        return self._error(obs.newest_force_in_base, obs.reduced_moments, obs.joints)
+
     def _position_step(self, error: np.ndarray) -> np.ndarray:
         if self.guide is None:
             return self.pi.step(error)
@@ -353,7 +364,7 @@ class ForceFeedbackLoop:
         self.check(obs)
         err = self.error(obs)
         self.last_error = err
-        driving = np.where(self._released(obs, err), 0.0, err)
+        driving = np.where(self._released(obs, err), 0.0, self._driving_error(obs, err))
         joints = np.asarray(obs.joints, dtype=float)
         s = self.settings
         target = np.zeros(6)

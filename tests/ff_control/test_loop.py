@@ -220,3 +220,15 @@ def test_the_admittance_law_is_refused_in_orientation_mode(kin):
     with pytest.raises(LoopEnded) as ended:
         ForceFeedbackLoop(kin, LoopSettings(), MODE_ORIENTATION, law=LAW_ADMITTANCE)
     assert ended.value.reason == Reason.REJECTED
+
+
+def test_the_admittance_law_acts_on_the_newest_sample_not_on_a_filling_window(kin):
+    settings = LoopSettings()
+    loop = ForceFeedbackLoop(kin, settings, MODE_POSITION, law=LAW_ADMITTANCE)
+    # the push onset: one 20 N sample in a window of rest (mean 2 N)
+    inc = loop.step(obs(force=(2.0, 0, 0), newest_force=(20.0, 0, 0)))
+    speed = settings.admittance * (20.0 - settings.deadband_force)
+    expected = step_for_speed(speed, settings.stream_accel, settings.blend_accuracy)
+    np.testing.assert_allclose(inc.target[:3], [expected, 0, 0], atol=WIRE_LENGTH / 2)
+    pi = ForceFeedbackLoop(kin, settings, MODE_POSITION)
+    assert pi.step(obs(force=(2.0, 0, 0), newest_force=(20.0, 0, 0))).target[0] < 0.0004
