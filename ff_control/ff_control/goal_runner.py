@@ -19,7 +19,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -40,8 +39,6 @@ from ff_control.loop import (
 from ff_control.mover import Clock, MoveCall, Mover, SystemClock
 from ff_control.streaming import POLL, StreamingMoves
 from ff_control.waiting import WaitingMoves
-
-FAILURE_GRACE = 0.3  # [s] a failed move waits this long for the status to say "lost"
 
 _log = logging.getLogger(__name__)
 
@@ -293,7 +290,7 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         finally:
             self.averager.notify = None
 
-    # -- waiting ----------------------------------------------------------------------------
+    # -- status, observation, waits -----------------------------------------------------------
 
     def _wait_status(self, run: _Run) -> LoopEnded | None:
         """Wait for a status stamped at or after the start: the link as it is now."""
@@ -339,13 +336,13 @@ class GoalRunner(StreamingMoves, WaitingMoves):
                            sample_age, connected, self.clock.monotonic() - run.started,
                            None if newest is None else newest[:3], average.newest_reduced)
 
-    def _pending_end(self, run: _Run) -> LoopEnded | None:
+    def _pending_end(self, run: _Run, obs: Observation | None = None) -> LoopEnded | None:
         if run.ended is not None:
             return run.ended
         if run.handle.is_cancel_requested:
             return LoopEnded(Reason.CANCELLED, f"cancelled after {run.loop.cycles} cycles")
         try:
-            run.loop.check(self._observation(run))
+            run.loop.check(obs if obs is not None else self._observation(run))
         except LoopEnded as ended:
             return ended
         return None
@@ -356,25 +353,6 @@ class GoalRunner(StreamingMoves, WaitingMoves):
             if ended is not None or self.clock.monotonic() >= deadline:
                 return ended
             self._wait_wake(run, min(POLL, max(0.0, deadline - self.clock.monotonic())))
-
-    # -- moving -----------------------------------------------------------------------------
-
-    def _connected(self) -> bool:
-        status = self._status
-        return status is not None and status.connected
-
-    def _move_failure(self, message: str) -> LoopEnded:
-        """Name why a move failed: CONTROLLER_LOST if the link went down, else MOVE_FAILED."""
-        # The bridge aborts moves when it loses the controller, usually before its status
-        # says so: give the status a moment.
-        deadline = self.clock.monotonic() + FAILURE_GRACE
-        while self._connected() and self.clock.monotonic() < deadline:
-            time.sleep(POLL)
-        if not self._connected():
-            return LoopEnded(Reason.CONTROLLER_LOST, f"controller lost: {message}")
-        return LoopEnded(Reason.MOVE_FAILED, message)
-
-    # -- the controller-side loop (seed's split) --------------------------------------------
 
     # -- the end ----------------------------------------------------------------------------
 

@@ -12,12 +12,13 @@ waiting), each checked against the joints after all of them. Both loop modes use
 from __future__ import annotations
 
 import math
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ff_control.errors import LoopEnded
-from ff_control.loop import Reason
+from ff_control.loop import Observation, Reason
 from ff_control.mover import MoveCall
 
 if TYPE_CHECKING:
@@ -30,6 +31,7 @@ POLL = 0.005        # [s] wait granularity of the goal thread
 #: 0.25 s old samples the queue kept going down 17 mm into a table (105 N) before the
 #: contact showed.
 MAX_SAMPLE_AGE = 0.05
+FAILURE_GRACE = 0.3  # [s] a failed move waits this long for the status to say "lost"
 
 
 class StreamingMoves:
@@ -57,7 +59,7 @@ class StreamingMoves:
         if run.ended is not None:
             run.wake.set()
 
-    def _watch_release(self, run: _Run) -> None:
+    def _watch_release(self, run: _Run, obs: Observation | None = None) -> None:
         """Hold (dropping the controller's queue) once the operator lets go (release_check).
 
         The increments in flight would carry the flange on for up to their whole length
@@ -69,7 +71,7 @@ class StreamingMoves:
         if not pending:
             return
         moving = np.sum([f[1] for f in pending], axis=0)
-        if not run.loop.let_go(self._observation(run), moving):
+        if not run.loop.let_go(obs if obs is not None else self._observation(run), moving):
             return
         for f in pending:
             f[0].released = True
@@ -113,10 +115,11 @@ class StreamingMoves:
         next_cycle = self.clock.monotonic()
         used = None
         while True:
-            ended = self._pending_end(run) or self._reap(run)
+            now_obs = self._observation(run)     # once per wake: every sample wakes it
+            ended = self._pending_end(run, now_obs) or self._reap(run)
             if ended is not None:
                 return ended
-            self._watch_release(run)
+            self._watch_release(run, now_obs)
             now = self.clock.monotonic()
             flight = run.flight
             room = len(flight) < self._config.queue_depth and not any(
@@ -176,3 +179,18 @@ class StreamingMoves:
                                           f"{call.result.message}")
         run.flight = keep
         return None
+
+    def _connected(self) -> bool:
+        status = self._status
+        return status is not None and status.connected
+
+    def _move_failure(self, message: str) -> LoopEnded:
+        """Name why a move failed: CONTROLLER_LOST if the link went down, else MOVE_FAILED."""
+        # The bridge aborts moves when it loses the controller, usually before its status
+        # says so: give the status a moment.
+        deadline = self.clock.monotonic() + FAILURE_GRACE
+        while self._connected() and self.clock.monotonic() < deadline:
+            time.sleep(POLL)
+        if not self._connected():
+            return LoopEnded(Reason.CONTROLLER_LOST, f"controller lost: {message}")
+        return LoopEnded(Reason.MOVE_FAILED, message)
