@@ -9,7 +9,16 @@ packets, contact settling, PC-side latency; each against its target, pass/FAIL a
 much it misses. ``--json FILE`` also writes the figures.
 
 ``python scripts/compare_loops.py [--profile ideal|d71_conservative ...] [--runs N]
-[--json FILE] [--plot DIR]``
+[--json FILE] [--bag DIR] [--plot DIR [--all-modes]]``
+
+Each profile's run is recorded into an MCAP bag (the cell's recorder: /flange_pose,
+/joint_states, /kawasaki/status, /ff_control/wrench_base, /sim_cell/apply_wrench, the
+/force_feedback action's status and feedback) with ``push_marks.json`` (loop, onset, release
+of every push) in the bag folder: ``--bag DIR`` puts them at ``DIR/loops_<profile>`` (else
+in the run's log folder). ``--plot DIR`` draws ``flange_speed_<profile>.png`` from each bag:
+a panel per loop (seed-style and the default; ``--all-modes``: every loop), the flange
+speed over 10 ms from the push onset, the push shaded, the admittance target and the
+250 mm/s cap; ``python scripts/plot_bag.py BAG`` draws it from a bag afterwards.
 
 With ``--settling``, the earlier comparison (settling after the release) instead: it
 starts the whole simulated cell (sim_cell, bridge, Net F/T node, ff_control) once and runs
@@ -55,18 +64,25 @@ def main() -> int:
                         help="timing profile (repeatable; default: all)")
     parser.add_argument("--runs", type=int, default=2, help="held pushes per mode")
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
-    parser.add_argument("--plot", type=Path, help="folder for PNGs of the flange speed")
+    parser.add_argument("--bag", type=Path, help="folder of the bags (loops_<profile>)")
+    parser.add_argument("--plot", type=Path,
+                        help="folder for PNGs of the flange speed, drawn from the bags")
+    parser.add_argument("--all-modes", action="store_true",
+                        help="--plot: a panel for every loop, not only seed-style + default")
     parser.add_argument("--settling", action="store_true",
                         help="the earlier settling comparison instead")
     parser.add_argument("--log-dir", type=Path, help="--settling: node logs")
     args = parser.parse_args()
     if not args.settling:
-        result = loops.run(args.runs, tuple(args.profile or loops.PROFILES))
+        result = loops.run(args.runs, tuple(args.profile or loops.PROFILES),
+                           bag_dir=args.bag)
         print(loops.table(result))
         if args.json:
             args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
+        for profile in result["profiles"]:
+            print(f"bag: {profile['bag']}")
         if args.plot:
-            for path in loops.plot(result, args.plot):
+            for path in loops.plot(result, args.plot, args.all_modes):
                 print(f"plot: {path}")
         return 0
     return settling(args)

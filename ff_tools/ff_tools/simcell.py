@@ -30,16 +30,21 @@ class Cell:
         env: variables added to every child's environment.
         ff_params: ff_control parameters given after cell.yaml.
         sim_params: sim_cell parameters given after cell.yaml (and the working pose).
+        record: bag folder: the cell's recorder (``python -m ff_tools.recorder``) starts
+            first and is stopped last, so the bag is finalised; None records nothing.
+        topics: with ``record``: only these topics (hidden ones included).
     """
 
     def __init__(self, log_dir: Path, env: dict[str, str] | None = None,
-                 ff_params: dict | None = None, sim_params: dict | None = None) -> None:
+                 ff_params: dict | None = None, sim_params: dict | None = None,
+                 record: Path | None = None, topics: list[str] | None = None) -> None:
         self.log_dir = Path(log_dir)
         self.env = env
         self.ff_params = dict(ff_params or {})
         self.sim_params = dict(sim_params or {})
         self.ports = CellPorts()
         self.wire_log = self.log_dir / "d71_wire.log"
+        self.bag = Path(record) if record is not None else None
         self._wire_offset = 0
         self._rx: list[tuple[float, int]] = []
         self._tx: dict[int, list[tuple[float, np.ndarray]]] = {20: [], 21: []}
@@ -47,7 +52,8 @@ class Cell:
                "wire_log": str(self.wire_log)}
         sim.update(self.sim_params)
         specs = cell_children(self.ports, CELL_YAML,
-                              {"sim_cell": sim, "ff_control": self.ff_params}, env=env)
+                              {"sim_cell": sim, "ff_control": self.ff_params}, env=env,
+                              record=self.bag, topics=topics)
         self.supervisor = Supervisor(specs, self.log_dir)
 
     @property

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 
+import pytest
+from bench_bag import write_bench_bag
+
 from ff_tools.bench import loops
 
 
@@ -49,7 +52,26 @@ def test_rows_judge_every_target_and_name_the_miss():
     assert release.ok is False and "(missed by 5)" in release.figure
 
 
-def test_plot_writes_a_png_per_profile(tmp_path):
-    paths = loops.plot(result(), tmp_path)
+def test_plot_draws_each_profiles_bag_and_refuses_a_result_without_one(tmp_path):
+    res = result()
+    with pytest.raises(loops.push_plot.PushPlotError, match="d71_conservative: no bag"):
+        loops.plot(res, tmp_path)
+    res["profiles"][0]["bag"] = str(tmp_path / "loops_d71_conservative")
+    write_bench_bag(tmp_path / "loops_d71_conservative")
+    paths = loops.plot(res, tmp_path / "figures")
     assert [p.name for p in paths] == ["flange_speed_d71_conservative.png"]
     assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert loops.plot(res, tmp_path / "figures", all_modes=True)[0].name == \
+        "flange_speed_d71_conservative_all_modes.png"
+
+
+def test_the_default_mode_is_the_one_cell_yaml_selects():
+    modes = {"waiting": {"loop_mode": "waiting"}, "streaming": {"loop_mode": "streaming"},
+             "controller": {"loop_location": "controller"}, loops.SEED[0]: loops.SEED[1]}
+    cell = {"loop_mode": "streaming", "loop_location": "pc", "clamp_steps": True,
+            "anti_windup": True, "integral_reset": True, "release_check": True}
+    assert loops.default_mode(modes, cell) == "streaming"
+    assert loops.default_mode(modes, {**cell, "loop_mode": "waiting"}) == "waiting"
+    assert loops.default_mode(modes, {**cell, "loop_location": "controller",
+                                      "loop_mode": "x"}) == "controller"
+    assert loops.default_mode({"a": {"loop_mode": "y"}}, cell) == ""

@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 
 from .. import loop_metrics as lm
+from .. import push_plot
 from .cellrun import use_own_domain
 from .common import ROOT, Row, load_average, median
 
@@ -97,16 +98,16 @@ def hand_guiding(cell, op, sign: float) -> dict:
 
     op.move_joints(WORK_JOINTS)
     run = op.start_goal(0)
-    t_start = time.monotonic()
+    t_start, wall = time.monotonic(), {"start_ns": time.time_ns()}
     time.sleep(REST_S)
-    t_onset = time.monotonic()
+    t_onset, wall["onset_ns"] = time.monotonic(), time.time_ns()
     op.apply(force=(sign * PUSH_N, 0.0, 0.0))
     time.sleep(PUSH_S)
-    t_release = time.monotonic()
+    t_release, wall["release_ns"] = time.monotonic(), time.time_ns()
     op.release()
     time.sleep(AFTER_S)
     ended = _end_goal(op, run)
-    t_end = time.monotonic()
+    t_end, wall["end_ns"] = time.monotonic(), time.time_ns()
     time.sleep(0.2)                                   # the wire log's last lines
     t, p = cell.states(20, t_start - 0.5, t_end)
     p = p[:, :3]
@@ -127,7 +128,7 @@ def hand_guiding(cell, op, sign: float) -> dict:
             "busy": lm.busy_replies(_wire_text(cell), t_start, t_end),
             "packets_after_release": sum(1 for tt, c, _ in rx
                                          if tt > t_release and c in lm.MOTION_COMS),
-            "ended": ended, "window": (t_start, t_end),
+            "ended": ended, "window": (t_start, t_end), "wall": wall,
             "speed_trace": {"t0_from_onset": trace_t0 - t_onset,
                             "release_from_onset": t_release - t_onset,
                             "mm_s": [round(v * 1e3, 2) for v in trace]}}
@@ -170,22 +171,37 @@ def _latency(trace_path: Path, wire_log: Path, windows) -> dict:
     return out
 
 
-def run_profile(profile: str, runs: int = 2, modes: dict | None = None) -> dict:
-    """Start a cell on ``profile``; run every mode and the seed-style loop; return figures."""
+def default_mode(modes: dict[str, dict], defaults: dict) -> str:
+    """The mode whose parameter changes are all config/cell.yaml's values ("" if none)."""
+    return next((m for m, changes in modes.items() if m != SEED[0]
+                 and all(defaults.get(k) == v for k, v in changes.items())), "")
+
+
+def run_profile(profile: str, runs: int = 2, modes: dict | None = None,
+                bag: Path | None = None) -> dict:
+    """Start a cell on ``profile``; run every mode and the seed-style loop; return figures.
+
+    The run is recorded into the MCAP bag ``bag`` (default: ``bag`` in the run's log folder)
+    with the phase marks of every push beside it (:mod:`ff_tools.push_plot`).
+    """
     from ..operator import Operator
     from ..simcell import Cell
 
     modes = dict(MODES if modes is None else modes)
     modes[SEED[0]] = SEED[1]
     log_dir = Path(tempfile.mkdtemp(prefix=f"bench_loops_{profile}_"))
+    bag = Path(bag) if bag is not None else log_dir / "bag"
     trace_path = log_dir / "increments.trace"
     cell = Cell(log_dir, env={"FF_CONTROL_TRACE": str(trace_path)},
                 ff_params={"sensor_timeout": 0.6},
-                sim_params={"d71_timing_file": str(profile_file(profile))}).start()
+                sim_params={"d71_timing_file": str(profile_file(profile))},
+                record=bag, topics=push_plot.BAG_TOPICS).start()
     op = None
     block = yaml.safe_load((ROOT / "config" / "cell.yaml").read_text())
     names = {k for v in modes.values() for k in v}
     defaults = {n: block["ff_control"]["ros__parameters"][n] for n in names}
+    marks = push_plot.Marks(profile, command_latency(profile), list(modes),
+                            default_mode(modes, defaults), SEED[0])
     per_mode: dict[str, dict] = {m: {"hand": [], "contact": [], "windows": []} for m in modes}
     loads = [load_average()[0]]
     try:
@@ -201,6 +217,8 @@ def run_profile(profile: str, runs: int = 2, modes: dict | None = None) -> dict:
                         raise RuntimeError(f"{mode}: {[r.reason for r in results]}")
                 h = hand_guiding(cell, op, 1.0 if i % 2 == 0 else -1.0)
                 per_mode[mode]["hand"].append(h)
+                marks.pushes.append(push_plot.Push(mode, i + 1, PUSH_N, **h["wall"]))
+                push_plot.write_marks(bag, marks)
                 per_mode[mode]["windows"].append(h["window"])
                 if i == 0:
                     c = contact(cell, op)
@@ -212,7 +230,8 @@ def run_profile(profile: str, runs: int = 2, modes: dict | None = None) -> dict:
             op.close()
         cell.stop()
     out = {"profile": profile, "command_latency_s": command_latency(profile), "runs": runs,
-           "load_average_1min": loads, "logs": str(log_dir), "modes": {}}
+           "load_average_1min": loads, "logs": str(log_dir), "bag": str(bag),
+           "default_mode": marks.default_mode, "modes": {}}
     for mode, data in per_mode.items():
         figures: dict[str, float | str | list] = {}
         for key in ("reaction", "stepping", "admittance", "peak_speed", "ripple", "release",
@@ -224,16 +243,23 @@ def run_profile(profile: str, runs: int = 2, modes: dict | None = None) -> dict:
         figures.update(_latency(trace_path, cell.wire_log, data["windows"]))
         figures["ended_early"] = [r["ended"] for r in data["hand"] + data["contact"]
                                   if r["ended"]]
-        figures["per_run"] = [{k: v for k, v in h.items() if k != "window"}
+        figures["per_run"] = [{k: v for k, v in h.items() if k not in ("window", "wall")}
                               for h in data["hand"]]
         out["modes"][mode] = figures
     return out
 
 
-def run(runs: int = 2, profiles=PROFILES, modes: dict | None = None) -> dict:
-    """Run :func:`run_profile` for each profile (one cell after the other)."""
+def run(runs: int = 2, profiles=PROFILES, modes: dict | None = None,
+        bag_dir: Path | None = None) -> dict:
+    """Run :func:`run_profile` for each profile (one cell after the other).
+
+    Args:
+        bag_dir: folder of the bags (``loops_<profile>``, must not exist yet); None: each in
+            its run's log folder.
+    """
     use_own_domain()
-    return {"profiles": [run_profile(p, runs, modes) for p in profiles]}
+    return {"profiles": [run_profile(p, runs, modes, None if bag_dir is None
+                                     else Path(bag_dir) / f"loops_{p}") for p in profiles]}
 
 
 def _verdicts(profile: dict) -> dict[str, dict[str, lm.Verdict | None]]:
@@ -287,36 +313,18 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def plot(result: dict, folder: Path) -> list[Path]:
-    """Write a PNG per profile: flange speed under the first held push, per mode."""
-    import matplotlib
+def plot(result: dict, folder: Path, all_modes: bool = False) -> list[Path]:
+    """Write a PNG per profile from its bag: flange speed under the held pushes, a panel per
+    loop (the seed-style one and the default; every loop with ``all_modes``).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
+    Raises:
+        push_plot.PushPlotError: a profile without a bag (a result of an older bench).
+    """
     paths = []
     for profile in result["profiles"]:
-        fig, ax = plt.subplots(figsize=(9, 4))
-        release = None
-        for mode, f in profile["modes"].items():
-            trace = f["per_run"][0]["speed_trace"]
-            v = np.asarray(trace["mm_s"])
-            ax.plot(trace["t0_from_onset"] + lm.INTERVAL_S * np.arange(len(v)), v,
-                    label=mode, lw=1)
-            release = trace["release_from_onset"]
-        if release is not None:
-            ax.axvline(0.0, color="k", ls=":", lw=0.8)
-            ax.axvline(release, color="k", ls="--", lw=0.8)
-        ax.set_xlabel("time from push onset [s] (dotted: onset, dashed: release)")
-        ax.set_ylabel("flange speed over 10 ms [mm/s]")
-        ax.set_title(f"held {PUSH_N:g} N push, timing profile {profile['profile']}")
-        ax.legend()
-        fig.tight_layout()
-        path = folder / f"flange_speed_{profile['profile']}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        if not profile.get("bag"):
+            raise push_plot.PushPlotError(f"profile {profile['profile']}: no bag recorded")
+        paths.append(push_plot.plot_bag(Path(profile["bag"]), folder, all_modes))
     return paths
 
 
