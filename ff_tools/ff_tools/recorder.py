@@ -211,7 +211,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--recover", action="store_true",
                         help="repair BAG (a killed recorder's, or one of an older format) "
                              "instead of recording")
-    return parser.parse_args(argv)
+    # Intermixed: topics may follow an option (``BAG --include-hidden-topics /a /b``, as
+    # bringup's recorder child is called), which plain parse_args refuses.
+    return parser.parse_intermixed_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
