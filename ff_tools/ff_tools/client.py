@@ -49,7 +49,7 @@ SETPOINT_KEYS = {"fx": ("force", "x"), "fy": ("force", "y"), "fz": ("force", "z"
 MOMENT_KEYS = {"m3": 3, "m4": 4, "m5": 5, "m6": 6}
 
 
-PUSH_MATCH_TIMEOUT = 10.0  # [s] push() waits this long for a subscriber, then for its ack
+PUSH_MATCH_TIMEOUT = 10.0  # [s] push() waits this long for a subscriber; close() for acks
 
 
 class CellClientError(RuntimeError):
@@ -202,6 +202,7 @@ class CellClient:
         self.move_client = ActionClient(self.node, Move, "/kawasaki/move")
         self.cancel_client = self.node.create_client(CancelGoal, CANCEL_SERVICE)
         self.push_pub = self.node.create_publisher(WrenchStamped, "/sim_cell/apply_wrench", 10)
+        self._pushes_unacked = False
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
@@ -220,7 +221,16 @@ class CellClient:
         setattr(self.state, attribute, msg)
 
     def close(self) -> None:
-        """Shut the node down and join the executor thread."""
+        """Deliver the pushes still unacknowledged, shut the node down, join the thread."""
+        if self._pushes_unacked:
+            # A client closed right after its last push would otherwise take that push with
+            # it (the demo's last release was missing from its bag). Waited for here, once,
+            # not per push: Fast DDS acknowledges on its heartbeat, every 3 s by default.
+            if not self.push_pub.wait_for_all_acked(Duration(seconds=PUSH_MATCH_TIMEOUT)):
+                self.node.get_logger().warning(
+                    "closing with a push on /sim_cell/apply_wrench not acknowledged by every "
+                    f"subscriber within {PUSH_MATCH_TIMEOUT:.0f} s")
+            self._pushes_unacked = False
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
@@ -349,12 +359,10 @@ class CellClient:
                 raise CellClientError("no subscriber on /sim_cell/apply_wrench after "
                                       f"{PUSH_MATCH_TIMEOUT:.0f} s: is sim_cell running?")
             time.sleep(0.02)
+        # Reliable: delivered to sim_cell (and a recorder) without waiting here for the ack,
+        # which comes on the writer's next heartbeat (3 s): close() waits for it instead.
         self.push_pub.publish(msg)
-        # Delivered (acknowledged by sim_cell and by a recorder) before the caller goes on: a
-        # client closed right after its last push otherwise takes that push with it.
-        if not self.push_pub.wait_for_all_acked(Duration(seconds=PUSH_MATCH_TIMEOUT)):
-            raise CellClientError("a push on /sim_cell/apply_wrench was not acknowledged "
-                                  f"by every subscriber within {PUSH_MATCH_TIMEOUT:.0f} s")
+        self._pushes_unacked = True
 
     def set_parameters(self, node: str, values: dict[str, float | bool | str | list[float]],
                        timeout: float = 10.0, check: bool = True) -> list[SetParametersResult]:
