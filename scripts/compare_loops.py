@@ -9,7 +9,8 @@ packets, contact settling, PC-side latency; each against its target, pass/FAIL a
 much it misses. ``--json FILE`` also writes the figures.
 
 ``python scripts/compare_loops.py [--profile ideal|d71_conservative ...] [--runs N]
-[--json FILE] [--bag DIR] [--plot DIR [--all-modes]]``
+[--json FILE] [--bag DIR] [--plot DIR [--all-modes]] [--markdown FILE]``
+``python scripts/compare_loops.py --from-json FILE [--plot DIR] [--markdown FILE]``
 
 Each profile's run is recorded into an MCAP bag (the cell's recorder: /flange_pose,
 /joint_states, /kawasaki/status, /ff_control/wrench_base, /sim_cell/apply_wrench, the
@@ -19,6 +20,10 @@ in the run's log folder). ``--plot DIR`` draws ``flange_speed_<profile>.png`` fr
 a panel per loop (seed-style and the default; ``--all-modes``: every loop), the flange
 speed over 10 ms from the push onset, the push shaded, the admittance target and the
 250 mm/s cap; ``python scripts/plot_bag.py BAG`` draws it from a bag afterwards.
+``--markdown FILE`` writes the README's table (ff_tools.bench.loops_report: a row per figure
+with its target, a column per loop, ``ideal | d71_conservative`` in each cell, misses
+marked); ``--from-json FILE`` takes an earlier run's ``--json`` output instead of running the
+cell (its bags must still be where it recorded them for ``--plot``).
 
 With ``--settling``, the earlier comparison (settling after the release) instead: it
 starts the whole simulated cell (sim_cell, bridge, Net F/T node, ff_control) once and runs
@@ -50,7 +55,7 @@ from pathlib import Path
 
 import yaml
 
-from ff_tools.bench import loops
+from ff_tools.bench import loops, loops_report
 from ff_tools.bench.loop_variants import NOTES, VARIANTS, scenario_a, scenario_b, scenario_c
 from ff_tools.cell import cell_env
 from ff_tools.domain import claim_domain_id
@@ -69,16 +74,25 @@ def main() -> int:
                         help="folder for PNGs of the flange speed, drawn from the bags")
     parser.add_argument("--all-modes", action="store_true",
                         help="--plot: a panel for every loop, not only seed-style + default")
+    parser.add_argument("--markdown", type=Path, help="write the README's table to this file")
+    parser.add_argument("--from-json", type=Path, metavar="FILE",
+                        help="report on an earlier run's --json output instead of running")
     parser.add_argument("--settling", action="store_true",
                         help="the earlier settling comparison instead")
     parser.add_argument("--log-dir", type=Path, help="--settling: node logs")
     args = parser.parse_args()
     if not args.settling:
-        result = loops.run(args.runs, tuple(args.profile or loops.PROFILES),
-                           bag_dir=args.bag)
+        if args.from_json:
+            result = _load_result(args.from_json)
+        else:
+            result = loops.run(args.runs, tuple(args.profile or loops.PROFILES),
+                               bag_dir=args.bag)
         print(loops.table(result))
         if args.json:
             args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
+        if args.markdown:
+            args.markdown.write_text(loops_report.markdown(result))
+            print(f"markdown: {args.markdown}")
         for profile in result["profiles"]:
             print(f"bag: {profile['bag']}")
         if args.plot:
@@ -86,6 +100,16 @@ def main() -> int:
                 print(f"plot: {path}")
         return 0
     return settling(args)
+
+
+def _load_result(path: Path) -> dict:
+    """An earlier run's --json output (inf and NaN as json writes them)."""
+    try:
+        result = json.loads(path.read_text())
+        result["profiles"][0]["modes"]
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as err:
+        raise SystemExit(f"compare_loops: {path} is not a --json output: {err}") from err
+    return result
 
 
 def settling(args: argparse.Namespace) -> int:
