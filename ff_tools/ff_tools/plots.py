@@ -125,6 +125,29 @@ def _mark_pushes(ax, series: Series, index: int, scale: float = 1.0) -> None:
                 lw=1.0, label="operator (sim)")
 
 
+def _two_panel(plt, series: Series, top: tuple, bottom: tuple, title: str, path: Path,
+               index: int | None = None) -> Path:
+    """One figure: ``top`` = (t, values, ylabel) over ``bottom`` = (t, values, ylabel, label),
+    goals shaded on both, the operator's pushes (component ``index``) on the bottom."""
+    fig, (ax_top, ax_bottom) = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
+    ax_top.plot(top[0], top[1], color="tab:blue")
+    ax_top.set_ylabel(top[2])
+    ax_bottom.plot(bottom[0], bottom[1], color="tab:orange", lw=0.8, label=bottom[3])
+    if index is not None:
+        _mark_pushes(ax_bottom, series, index)
+    ax_bottom.set_ylabel(bottom[2])
+    ax_bottom.set_xlabel("time [s]")
+    for ax in (ax_top, ax_bottom):
+        _mark_goals(ax, series)
+        ax.grid(alpha=0.3)
+    ax_bottom.legend(loc="best", fontsize=8)
+    ax_top.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot(series: Series, out: Path) -> list[Path]:
     """Write the figures; return their paths."""
     import matplotlib
@@ -137,43 +160,19 @@ def plot(series: Series, out: Path) -> list[Path]:
     flange = np.asarray(series.flange_xyz).reshape(-1, 3)
     force = np.asarray(series.force_xyz).reshape(-1, 3)
     for i, axis in enumerate("XYZ"):
-        fig, (top, bottom) = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
-        top.plot(series.flange_t, flange[:, i] * 1e3, color="tab:blue")
-        top.set_ylabel(f"flange {axis} [mm]")
-        bottom.plot(series.force_t, force[:, i], color="tab:orange", lw=0.8, label="F* measured")
-        _mark_pushes(bottom, series, i)
-        bottom.set_ylabel(f"F{axis.lower()} base [N]")
-        bottom.set_xlabel("time [s]")
-        for ax in (top, bottom):
-            _mark_goals(ax, series)
-            ax.grid(alpha=0.3)
-        bottom.legend(loc="best", fontsize=8)
-        top.set_title(f"{axis}: flange position and base-frame force (goals shaded)")
-        fig.tight_layout()
-        path = out / f"axis_{axis}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_two_panel(
+            plt, series, (series.flange_t, flange[:, i] * 1e3, f"flange {axis} [mm]"),
+            (series.force_t, force[:, i], f"F{axis.lower()} base [N]", "F* measured"),
+            f"{axis}: flange position and base-frame force (goals shaded)",
+            out / f"axis_{axis}.png", index=i))
     joints = np.asarray(series.joints).reshape(-1, 6)
     moments = np.asarray(series.moments).reshape(-1, 6)
     for j in (3, 4, 5):
-        fig, (top, bottom) = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
-        top.plot(series.joint_t, np.degrees(joints[:, j]), color="tab:blue")
-        top.set_ylabel(f"JT{j + 1} [deg]")
-        bottom.plot(series.moment_t, moments[:, j], color="tab:orange", lw=0.8,
-                    label=f"m{j + 1} reduced")
-        bottom.set_ylabel(f"m{j + 1} [N·m]")
-        bottom.set_xlabel("time [s]")
-        for ax in (top, bottom):
-            _mark_goals(ax, series)
-            ax.grid(alpha=0.3)
-        bottom.legend(loc="best", fontsize=8)
-        top.set_title(f"JT{j + 1}: joint angle and reduced moment (goals shaded)")
-        fig.tight_layout()
-        path = out / f"joint_JT{j + 1}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_two_panel(
+            plt, series, (series.joint_t, np.degrees(joints[:, j]), f"JT{j + 1} [deg]"),
+            (series.moment_t, moments[:, j], f"m{j + 1} [N·m]", f"m{j + 1} reduced"),
+            f"JT{j + 1}: joint angle and reduced moment (goals shaded)",
+            out / f"joint_JT{j + 1}.png"))
     return paths
 
 
