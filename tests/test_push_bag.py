@@ -13,6 +13,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import Reader
 
 from ff_tools import push_plot
 from ff_tools.bag import BagReader
@@ -83,6 +84,8 @@ def test_the_recorders_bag_gives_the_published_motions_speed(processes, rclpy_co
     push_plot.write_marks(bag, marks)
 
     counts = BagReader(bag).counts()
+    with Reader(bag) as reader:            # an outside reader: the marks file is no bag file
+        assert {c.topic: c.msgcount for c in reader.connections} == counts
     assert counts["/sim_cell/apply_wrench"] == 4, recorder.output()
     assert counts["/flange_pose"] > 2 * (2 * REST_S + PUSH_S) * RATE_HZ * 0.5
     _, by_mode = push_plot.traces(bag)
