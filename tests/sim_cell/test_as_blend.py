@@ -1,19 +1,16 @@
 """CP blending, ACCURACY and completion in the AS interpreter's motion model (as_lang.motion,
 robot.SimRobot.blend_path): real interpreter tasks moving the simulated robot."""
 
+import contextlib
 import time
 
 import numpy as np
 import pytest
+from as_robot import braked_from_pc, main_program, robot_interpreter
 from flange_motion import FlangeSampler, moving_window, stops
 
-from sim_cell.as_lang import parse
-from sim_cell.as_lang.motion import RobotBinding
-from sim_cell.as_lang.runtime import Interpreter
-from sim_cell.robot import SimRobot
 from support import wait_until
 
-START_DEG = [0.0, 20.0, -70.0, 0.0, -90.0, 0.0]
 # Three collinear 20 mm steps along X at 100 mm/s (each move reaches its cruise speed and
 # decelerates over its last 5 mm: ACCURACY 10 blends from the deceleration start).
 STEPS = """
@@ -29,26 +26,14 @@ STEPS = """
 
 
 def run(body: str, latency: float = 0.0, overhead: float = 0.0, sample: bool = False):
-    robot = SimRobot(np.radians(START_DEG))
-    binding = RobotBinding(robot)
-    binding.start_latency, binding.completion_overhead = latency, overhead
-    interp = Interpreter(parse(".PROGRAM main()\n" + body + "\n.END\n", "m.as"),
-                         motion=binding, output=lambda s: None)
+    interp, robot = robot_interpreter(main_program(body), latency=latency, overhead=overhead)
     sampler = FlangeSampler(robot)
-    with sampler if sample else _Null():
+    with sampler if sample else contextlib.nullcontext():
         task = interp.execute("main")
         task.thread.join(20.0)
     assert not task.running()
     assert not interp.errors, interp.errors
     return interp, robot, sampler
-
-
-class _Null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        pass
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.05])
@@ -120,16 +105,13 @@ def test_accuracy_sets_how_close_the_blended_path_passes_the_target():
 
 
 def test_completion_of_a_stopping_move_comes_completion_overhead_after_arrival():
-    robot = SimRobot(np.radians(START_DEG))
-    binding = RobotBinding(robot)
-    binding.completion_overhead = 1.0
-    interp = Interpreter(parse("""
+    interp, robot = robot_interpreter("""
 .PROGRAM main()
   JMOVE #PPOINT(10, 20, -70, 0, -90, 0)
   BREAK
   done = 1
 .END
-""", "m.as"), motion=binding, output=lambda s: None)
+""", overhead=1.0)
     interp.execute("main")
     assert wait_until(lambda: np.degrees(robot.joints()[0]) > 10 - 1e-9, 5.0)
     assert not robot.moving()
@@ -142,17 +124,14 @@ def test_a_blended_move_takes_over_without_the_completion_overhead():
     # Overhead 1 s: were the first move completed by stopping, the second LMOVE would
     # return at least 1 s after the first arrived; blended, it returns before the first
     # move's target is reached.
-    robot = SimRobot(np.radians(START_DEG))
-    binding = RobotBinding(robot)
-    binding.completion_overhead = 1.0
-    interp = Interpreter(parse("""
+    interp, robot = robot_interpreter("""
 .PROGRAM main()
   JMOVE #PPOINT(10, 20, -70, 0, -90, 0)
   JMOVE #PPOINT(20, 20, -70, 0, -90, 0)
   HERE #at
   BREAK
 .END
-""", "m.as"), motion=binding, output=lambda s: None)
+""", overhead=1.0)
     task = interp.execute("main")
     task.thread.join(10.0)
     assert not interp.errors, interp.errors
@@ -161,23 +140,12 @@ def test_a_blended_move_takes_over_without_the_completion_overhead():
 
 
 def test_brake_drops_a_move_waiting_to_blend():
-    robot = SimRobot(np.radians(START_DEG))
-    interp = Interpreter(parse("""
-.PROGRAM main()
+    interp, robot = braked_from_pc("""
   SPEED 5 ALWAYS
   JMOVE #PPOINT(30, 20, -70, 0, -90, 0)
   JMOVE #PPOINT(60, 20, -70, 0, -90, 0)
   after = 1
-  BREAK
-.END
-.PROGRAM stopper()
-  TWAIT 0.3
-  BRAKE
-.END
-""", "m.as"), motion=RobotBinding(robot), output=lambda s: None)
-    interp.execute("main")
-    interp.pcexecute("stopper", 1)
-    assert wait_until(lambda: "after" in interp.vals, 5.0)
+  BREAK""")
     q = np.degrees(robot.joints()[0])
     time.sleep(0.2)
     assert not robot.moving()
@@ -189,8 +157,7 @@ def test_switch_cp_reads_back_and_only_cp_can_be_set():
     interp, _, _ = run("  a = SWITCH(CP)\n  SWITCH CP = OFF\n  b = SWITCH(CP)")
     assert (interp.get("a"), interp.get("b")) == (-1, 0)
     with pytest.raises(Exception, match="only the CP switch"):
-        Interpreter(parse(".PROGRAM main()\n  SWITCH POWER = OFF\n.END\n", "m.as"),
-                    motion=RobotBinding(SimRobot(np.radians(START_DEG))))
+        robot_interpreter(main_program("  SWITCH POWER = OFF"))
 
 
 def test_accuracy_without_always_applies_to_the_next_move_only():

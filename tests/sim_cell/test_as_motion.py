@@ -5,21 +5,14 @@ import time
 
 import numpy as np
 import pytest
+from as_robot import START_DEG, braked_from_pc, main_program, robot_interpreter
 
-from sim_cell.as_lang import parse
-from sim_cell.as_lang.motion import RobotBinding
-from sim_cell.as_lang.runtime import Interpreter
 from sim_cell.as_lang.values import JointVals, Trans
 from sim_cell.robot import SimRobot
-from support import wait_until
-
-START_DEG = [0.0, 20.0, -70.0, 0.0, -90.0, 0.0]
 
 
 def run(body: str, extra: str = "", start=START_DEG, timeout: float = 10.0):
-    robot = SimRobot(np.radians(start))
-    interp = Interpreter(parse(".PROGRAM main()\n" + body + "\n.END\n" + extra, "m.as"),
-                         motion=RobotBinding(robot), output=lambda s: None)
+    interp, robot = robot_interpreter(main_program(body, extra), start=start)
     task = interp.execute("main")
     task.thread.join(timeout)
     assert not task.running()
@@ -135,22 +128,11 @@ def test_drive_and_draw():
 
 
 def test_brake_from_a_pc_task_stops_the_robot():
-    robot = SimRobot(np.radians(START_DEG))
-    interp = Interpreter(parse("""
-.PROGRAM main()
+    interp, robot = braked_from_pc("""
   SPEED 5 ALWAYS
   JMOVE #PPOINT(90, 20, -70, 0, -90, 0)
   BREAK
-  after = 1
-.END
-.PROGRAM stopper()
-  TWAIT 0.3
-  BRAKE
-.END
-""", "m.as"), motion=RobotBinding(robot), output=lambda s: None)
-    interp.execute("main")
-    interp.pcexecute("stopper", 1)
-    assert wait_until(lambda: "after" in interp.vals, 5.0)
+  after = 1""")
     assert not robot.moving()
     assert 1 < np.degrees(robot.joints()[0]) < 60
     interp.stop()
@@ -171,9 +153,7 @@ def test_inrange_and_out_of_range_motion_stops_the_program():
 
 
 def test_pc_programs_cannot_move_the_robot():
-    robot = SimRobot(np.radians(START_DEG))
-    interp = Interpreter(parse(".PROGRAM pc()\n  JMOVE #PPOINT(1, 20, -70, 0, -90, 0)\n.END\n",
-                               "m.as"), motion=RobotBinding(robot), output=lambda s: None)
+    interp, _ = robot_interpreter(".PROGRAM pc()\n  JMOVE #PPOINT(1, 20, -70, 0, -90, 0)\n.END\n")
     interp.pcexecute("pc", 1).thread.join(2)
     assert "PC program cannot move the robot" in str(interp.errors[0])
 
@@ -192,11 +172,8 @@ def test_location_errors(body, message):
 
 
 def test_motor_power_off_is_a_motion_error():
-    robot = SimRobot(np.radians(START_DEG))
+    interp, robot = robot_interpreter(main_program("  JMOVE #PPOINT(1, 20, -70, 0, -90, 0)"))
     robot.set_motor_power(False)
-    interp = Interpreter(parse(".PROGRAM main()\n  JMOVE #PPOINT(1, 20, -70, 0, -90, 0)\n"
-                               ".END\n", "m.as"), motion=RobotBinding(robot),
-                         output=lambda s: None)
     interp.execute("main").thread.join(2)
     assert "motor power is off" in str(interp.errors[0])
     time.sleep(0.05)

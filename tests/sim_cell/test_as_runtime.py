@@ -4,6 +4,7 @@ and runtime errors with file, line, statement and values (as_lang.runtime)."""
 import time
 
 import pytest
+from as_robot import main_program, robot_interpreter
 
 from sim_cell.as_lang import parse
 from sim_cell.as_lang.builtins import decode, format_value, val
@@ -420,15 +421,8 @@ def test_existreal_tells_whether_a_real_variable_exists():
 
 
 def test_motor_power_lost_mid_move_stops_the_robot_program():
-    import numpy as np
-
-    from sim_cell.as_lang.motion import RobotBinding
-    from sim_cell.robot import SimRobot
-
-    robot = SimRobot(np.radians([0.0, 20.0, -70.0, 0.0, -90.0, 0.0]))
-    it = Interpreter(parse(".PROGRAM main()\n  SPEED 5 ALWAYS\n"
-                           "  JMOVE #PPOINT(60, 20, -70, 0, -90, 0)\n  BREAK\n  done = 1\n"
-                           ".END\n", "m.as"), motion=RobotBinding(robot), output=lambda s: None)
+    it, robot = robot_interpreter(main_program(
+        "  SPEED 5 ALWAYS\n  JMOVE #PPOINT(60, 20, -70, 0, -90, 0)\n  BREAK\n  done = 1"))
     task = it.execute("main")
     assert wait_until(robot.moving, 2.0)
     robot.set_motor_power(False)
