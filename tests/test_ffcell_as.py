@@ -123,6 +123,18 @@ class Client:
         self.sock.close()
 
 
+def connect(port: int, timeout: float) -> Client:
+    """Connect as the bridge does after a lost link: retry until the D71 listens again."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return Client(port)
+        except OSError:  # refused (not listening yet) or reset (closing the last one)
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
 @pytest.fixture
 def cell():
     robot = SimRobot(np.radians(START_DEG))
@@ -257,18 +269,10 @@ def test_allowed_client_with_reconnect():
         refused.close()
         assert d71.refused_clients == 1 and not d71.connected()
         d71.configure(allowed_client="127.0.0.1")
-
-        def connect() -> bool:  # the program listens again once it closed the last one
-            try:
-                clients.append(Client(d71.port))
-            except OSError:
-                return False
-            return True
-        clients: list[Client] = []
-        assert wait_until(connect, 3.0, interval=0.05)
+        client = connect(d71.port, 3.0)  # it listens again once it closed the last one
         assert wait_until(d71.connected, 3.0)
-        assert wait_until(lambda: len(clients[-1].states) > 2, 3.0)
-        clients[-1].close()
+        assert wait_until(lambda: len(client.states) > 2, 3.0)
+        client.close()
     finally:
         d71.stop()
     assert not d71.errors
@@ -445,16 +449,7 @@ def test_execute_again_while_the_pc_tasks_run():
         d71.recover()
         assert old.closed.wait(5.0), "the earlier run's connection stayed open"
         assert wait_until(lambda: all(d71.interp.running(n) for n in (ROBOT, 2, 3)), 3.0)
-        clients: list[Client] = []
-
-        def connect() -> bool:
-            try:
-                clients.append(Client(d71.port))
-            except OSError:
-                return False
-            return True
-        assert wait_until(connect, 5.0, interval=0.1)
-        new = clients[-1]
+        new = connect(d71.port, 5.0)
         assert wait_until(lambda: pose_count(new) >= 3, 3.0)
         assert new.command(p.RawPacket(1, 3, 0, (100, 0, 0, 0, 0, 0))) == 0
         assert new.completed(1)
@@ -489,16 +484,7 @@ def test_robot_program_stopped_shows_error_bit_answers_3_and_recovers(cell):
     d71.interp.errors.clear()  # the expected error; the fixture checks there is no other
     d71.recover()
     assert client.closed.wait(5.0)
-    clients: list[Client] = []
-
-    def connect() -> bool:
-        try:
-            clients.append(Client(d71.port))
-        except OSError:
-            return False
-        return True
-    assert wait_until(connect, 5.0, interval=0.1)
-    new = clients[-1]
+    new = connect(d71.port, 5.0)
     try:
         assert wait_until(lambda: len(new.states) >= 2, 3.0)
         assert not new.last(21).param & 8 and new.last(21).param & 16
@@ -509,18 +495,6 @@ def test_robot_program_stopped_shows_error_bit_answers_3_and_recovers(cell):
 
 
 # --- issue 13 / 17.1: stale IDs, connection ends, held vs stopped, starter, timers -------
-def connect(port: int, timeout: float) -> Client:
-    """Connect as the bridge does after a lost link: retry until the D71 listens again."""
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return Client(port)
-        except ConnectionRefusedError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
-
-
 def test_stale_ids_are_replied_5_and_not_executed_wrap_aware(cell):
     robot, _, client = cell
     step = deg([0, 0, 0, 0, 0, 0.5])
