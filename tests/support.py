@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import socket
 import sys
+import time
 from pathlib import Path
 
 from ff_tools.cell import CellPorts, cell_children, cell_env, free_port, node_argv  # noqa: F401
@@ -16,20 +17,26 @@ from ff_tools.paths import CELL_YAML, CONFIG, LOOPBACK_PROFILE, ROOT  # noqa: F4
 from ff_tools.processes import spawn, wait_until  # noqa: F401
 
 
-def sockets_of(pid: int) -> list[tuple[str, str, int]]:
-    """Return (proto, local address, port) of every inet socket the process holds bound.
-
-    Reads /proc/<pid>/fd for socket inodes and matches them in /proc/<pid>/net/{tcp,udp,...}.
-    """
+def socket_inodes(pid: int) -> set[str]:
+    """Return the inodes of the sockets the process holds open (from /proc/<pid>/fd), as
+    they stand in the inode column of /proc/<pid>/net/{tcp,udp,tcp6,udp6}."""
     inodes: set[str] = set()
-    fd_dir = Path(f"/proc/{pid}/fd")
-    for fd in fd_dir.iterdir():
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
             target = os.readlink(fd)
         except OSError:
             continue
         if target.startswith("socket:["):
             inodes.add(target[8:-1])
+    return inodes
+
+
+def sockets_of(pid: int) -> list[tuple[str, str, int]]:
+    """Return (proto, local address, port) of every inet socket the process holds bound.
+
+    Matches the process's socket inodes in /proc/<pid>/net/{tcp,udp,...}.
+    """
+    inodes = socket_inodes(pid)
     found = []
     for proto in ("tcp", "udp", "tcp6", "udp6"):
         table = Path(f"/proc/{pid}/net/{proto}")
@@ -80,6 +87,37 @@ def bridge_argv(ports: CellPorts, params: dict[str, object] | None = None) -> li
 def _child_argv(name: str, ports: CellPorts, overrides: dict) -> list[str]:
     # The same argv as the whole cell's (ff_tools.cell.cell_children), one child of it.
     return next(s.argv for s in cell_children(ports, CELL_YAML, overrides) if s.name == name)
+
+
+class ProbeNode:
+    """A test's own rclpy node on a single-threaded executor in ``context``, spun by the
+    test's thread while it waits (subclasses add clients and subscriptions to ``node``)."""
+
+    def __init__(self, name: str, context) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node(name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        """Spin until ``predicate()`` holds (True) or ``timeout`` [s] passes (its last value)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def wait_future(self, future, timeout: float):
+        """Spin until ``future`` is done (within ``timeout`` [s]) and return its result."""
+        assert self.spin_until(future.done, timeout), "future not done in time"
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
 
 
 #: The name this helper had before ff_tools.cell.node_argv (tests written against it).

@@ -24,12 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_probe import Probe, bridge_cell, wire_commands
 from fault_kit import motions_rx, report
-from test_bridge_node import Probe, wire_commands
 
 from ff_interfaces.action import Move
 from kawasaki_bridge import fs06n
-from support import CellPorts, bridge_argv, sim_cell_argv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -38,36 +37,17 @@ NEAR_LIMIT_DEG = [159.5, 20.0, -70.0, 0.0, -90.0, 0.0]
 G = Move.Goal
 
 
-def start_cell(processes, rclpy_context, tmp_path: Path, backend: str = "python",
-               bridge_params: dict | None = None) -> dict:
-    ports = CellPorts()
-    wire_log = tmp_path / "wire.log"
-    sim = processes(sim_cell_argv(ports, {"wire_log": str(wire_log), "d71_backend": backend}),
-                    name="sim")
-    assert sim.wait_for_output("sim_cell ready", 90), sim.output()
-    bridge = processes(bridge_argv(ports, bridge_params), name="bridge")
-    assert bridge.wait_for_output("kawasaki_bridge ready", 90), bridge.output()
-    probe = Probe(rclpy_context)
-    assert probe.move.wait_for_server(timeout_sec=60.0), bridge.output()
-    assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 60.0)
-    return {"probe": probe, "sim": sim, "bridge": bridge, "wire_log": wire_log,
-            "backend": backend}
-
-
 @pytest.fixture
 def cell(processes, rclpy_context, tmp_path: Path):
-    c = start_cell(processes, rclpy_context, tmp_path)
-    yield c
-    c["probe"].close()
+    with bridge_cell(processes, rclpy_context, tmp_path) as c:
+        yield c
 
 
 @pytest.fixture(params=["python", "as"])
 def any_cell(request, processes, rclpy_context, tmp_path: Path):
-    c = start_cell(processes, rclpy_context, tmp_path, request.param, {"speed_percent": 10})
-    yield c
-    c["probe"].close()
-    if c["bridge"].alive():
-        c["bridge"].signal(signal.SIGCONT)  # never leave it stopped for the teardown
+    with bridge_cell(processes, rclpy_context, tmp_path, {"d71_backend": request.param},
+                     {"speed_percent": 10}) as c:
+        yield c
 
 
 def set_sim(probe: Probe, values: dict) -> None:

@@ -14,15 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
-from geometry_msgs.msg import PoseStamped
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
-from sensor_msgs.msg import JointState
+from bridge_probe import Probe, bridge_cell, wire_commands
 from std_srvs.srv import Trigger
 
 from ff_interfaces.action import Move
-from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from kawasaki_bridge.node import zyz_to_quaternion
 from support import CellPorts, bridge_argv, sim_cell_argv, wait_until
@@ -32,94 +27,10 @@ integration = pytest.mark.integration
 HOME_DEG = [0.0, 20.0, -70.0, 0.0, -90.0, 0.0]
 
 
-class Probe:
-    """A test node: Move client, hold/loop service clients, joint/pose/status listeners."""
-
-    def __init__(self, context) -> None:
-        self.node = rclpy.create_node("bridge_probe", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.move = ActionClient(self.node, Move, "/kawasaki/move")
-        self.hold = self.node.create_client(Trigger, "/kawasaki/hold")
-        self.loop = self.node.create_client(ControllerLoop, "/kawasaki/controller_loop")
-        self.joints: list[float] | None = None
-        self.pose: PoseStamped | None = None
-        self.status: ControllerStatus | None = None
-        self.status_log: list[tuple[float, bool]] = []
-        self.node.create_subscription(JointState, "/joint_states", self._on_joints, 10)
-        self.node.create_subscription(PoseStamped, "/flange_pose", self._on_pose, 10)
-        self.node.create_subscription(ControllerStatus, "/kawasaki/status", self._on_status, 10)
-
-    def _on_joints(self, msg: JointState) -> None:
-        assert list(msg.name) == [f"joint_{i}" for i in range(1, 7)]
-        self.joints = list(msg.position)
-
-    def _on_pose(self, msg: PoseStamped) -> None:
-        self.pose = msg
-
-    def _on_status(self, msg: ControllerStatus) -> None:
-        self.status = msg
-        self.status_log.append((time.monotonic(), msg.connected))
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(predicate())
-
-    def wait_future(self, future, timeout: float):
-        assert self.spin_until(future.done, timeout), "future not done in time"
-        return future.result()
-
-    def connected(self) -> bool:
-        return self.status is not None and self.status.connected
-
-    def send_move(self, kind: int, target, timeout: float = 0.0):
-        goal = Move.Goal(kind=kind, target=[float(v) for v in target], timeout=timeout)
-        handle = self.wait_future(self.move.send_goal_async(goal), 10.0)
-        assert handle.accepted
-        return handle
-
-    def run_move(self, kind: int, target, timeout: float = 0.0) -> Move.Result:
-        handle = self.send_move(kind, target, timeout)
-        return self.wait_future(handle.get_result_async(), 20.0).result
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-
-
 @pytest.fixture
 def cell(processes, rclpy_context, tmp_path: Path):
-    ports = CellPorts()
-    wire_log = tmp_path / "wire.log"
-    sim = processes(sim_cell_argv(ports, {"wire_log": str(wire_log)}), name="sim")
-    assert sim.wait_for_output("sim_cell ready", 90), sim.output()
-    bridge = processes(bridge_argv(ports), name="bridge")
-    assert bridge.wait_for_output("kawasaki_bridge ready", 90), bridge.output()
-    probe = Probe(rclpy_context)
-    try:
-        assert probe.move.wait_for_server(timeout_sec=60.0), bridge.output()
-        assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 60.0), \
-            bridge.output()
-        yield {"ports": ports, "sim": sim, "bridge": bridge, "probe": probe,
-               "wire_log": wire_log, "processes": processes}
-    finally:
-        probe.close()
-
-
-def wire_commands(path: Path) -> list[list[int]]:
-    """Received (RX) non-heartbeat packets of the emulator's wire log, as integers."""
-    out = []
-    for line in path.read_text().splitlines():
-        parts = line.split(" ", 2)
-        if len(parts) == 3 and parts[1] == "RX":
-            values = [int(v) for v in parts[2].split()]
-            if values[1] != 0:
-                out.append(values)
-    return out
+    with bridge_cell(processes, rclpy_context, tmp_path) as c:
+        yield c
 
 
 @integration

@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pytest
 import test_bridge_node as scenarios
-
-from support import CellPorts, bridge_argv, sim_cell_argv
+from bridge_probe import bridge_cell
 
 pytestmark = pytest.mark.integration
 
@@ -21,24 +20,13 @@ AS_BACKEND = {"d71_backend": "as"}
 
 @pytest.fixture
 def cell(processes, rclpy_context, tmp_path: Path):
-    ports = CellPorts()
-    wire_log = tmp_path / "wire.log"
-    sim = processes(sim_cell_argv(ports, {"wire_log": str(wire_log), **AS_BACKEND}),
-                    name="sim")
-    assert sim.wait_for_output("sim_cell ready", 40), sim.output()
-    assert "ffcell.as under the AS interpreter" in sim.output(), sim.output()
-    bridge = processes(bridge_argv(ports), name="bridge")
-    assert bridge.wait_for_output("kawasaki_bridge ready", 40), bridge.output()
-    probe = scenarios.Probe(rclpy_context)
-    try:
-        assert probe.move.wait_for_server(timeout_sec=20.0), bridge.output()
-        assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 20.0), \
-            bridge.output()
-        yield {"ports": ports, "sim": sim, "bridge": bridge, "probe": probe,
-               "wire_log": wire_log, "processes": processes}
-    finally:
-        probe.close()
-        assert "task stopped" not in sim.output(), sim.output()  # no AS task died
+    with bridge_cell(processes, rclpy_context, tmp_path, AS_BACKEND) as c:
+        sim = c["sim"]
+        assert "ffcell.as under the AS interpreter" in sim.output(), sim.output()
+        try:
+            yield c
+        finally:
+            assert "task stopped" not in sim.output(), sim.output()  # no AS task died
 
 
 test_each_move_kind_reaches_its_target = scenarios.test_each_move_kind_reaches_its_target

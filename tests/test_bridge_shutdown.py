@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_probe import Probe
 from geometry_msgs.msg import WrenchStamped
-from test_bridge_node import Probe
 
 from ff_interfaces.action import Move
 from support import CellPorts, bridge_argv, sim_cell_argv

@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_probe import Probe, bridge_cell
 from fault_kit import motions_rx
 from std_srvs.srv import Trigger
-from test_bridge_goal_checks import start_cell
-from test_bridge_node import Probe
 
 from ff_interfaces.action import Move
 
@@ -36,9 +35,9 @@ START_DEG = [140.0, 20.0, -70.0, 0.0, -90.0, 0.0]
 @pytest.fixture
 def cell(processes, rclpy_context, tmp_path: Path):
     # Slow (10 %): the first move still runs when the next goals arrive.
-    c = start_cell(processes, rclpy_context, tmp_path, bridge_params={"speed_percent": 10})
-    yield c
-    c["probe"].close()
+    with bridge_cell(processes, rclpy_context, tmp_path,
+                     bridge_params={"speed_percent": 10}) as c:
+        yield c
 
 
 def send_all(probe: Probe, goals: list[tuple[int, list[float]]]):

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_probe import Probe
 from fault_kit import motions_rx, report, wire_events, wire_packets
 from relay import Relay
-from test_bridge_node import Probe
 
 from ff_interfaces.action import Move
 from kawasaki_bridge import protocol as p

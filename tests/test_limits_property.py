@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from kawasaki_bridge import limits
 from kawasaki_bridge import protocol as p
 from kawasaki_bridge.errors import EncodeError, LimitError
-from support import CellPorts, bridge_argv, sim_cell_argv, wait_until
+from support import wait_until
 
 CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 EXAMPLES = 300 if CI else 2000
@@ -173,21 +173,12 @@ def test_loop_increments_stay_inside_limits_and_reach(case):
 # --- 3. the real bridge against the simulated D71 -------------------------------------------
 @pytest.mark.integration
 def test_process_sample_nothing_out_of_limits_on_the_wire(processes, rclpy_context, tmp_path):
-    from test_bridge_node import Probe
+    from bridge_probe import bridge_cell
 
-
-    ports = CellPorts()
-    wire = tmp_path / "wire.log"
-    sim = processes(sim_cell_argv(ports, {"wire_log": str(wire)}), name="sim")
-    assert sim.wait_for_output("sim_cell ready", 90), sim.output()
-    bridge = processes(bridge_argv(ports, {"reach": 0.9}), name="bridge")
-    assert bridge.wait_for_output("kawasaki_bridge ready", 90), bridge.output()
-    probe = Probe(rclpy_context)
     rng = random.Random(11)
     refused = sent = 0
-    try:
-        assert probe.move.wait_for_server(timeout_sec=60.0)
-        assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 60.0)
+    with bridge_cell(processes, rclpy_context, tmp_path, bridge_params={"reach": 0.9}) as c:
+        probe, wire = c["probe"], c["wire_log"]
         home = np.array(probe.joints)
         for i in range(30):
             kind = rng.choice([1, 2, 3, 8])
@@ -211,8 +202,6 @@ def test_process_sample_nothing_out_of_limits_on_the_wire(processes, rclpy_conte
             if i % 5 == 4:
                 probe.run_move(2, home.tolist(), timeout=20.0)
         time.sleep(0.3)
-    finally:
-        probe.close()
     packets = wire_packets(wire)
     checked = 0
     last_joints = last_pose = None

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import os
 import socket
 import sys
 import time
@@ -23,7 +22,7 @@ import pytest
 from fault_kit import report
 
 from kawasaki_bridge import protocol as p
-from support import CELL_YAML, decode_addr, is_loopback, sockets_of, wait_until
+from support import CELL_YAML, decode_addr, is_loopback, socket_inodes, sockets_of, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600),
               pytest.mark.cell(ff={"sensor_timeout": 0.5})]
@@ -33,14 +32,7 @@ NODES = ("sim_cell", "kawasaki_bridge", "netft_node", "ff_control")
 
 def tcp_peers(pid: int) -> list[tuple[str, int, str, int]]:
     """(local addr, local port, remote addr, remote port) of the process's connected TCP."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = socket_inodes(pid)
     out = []
     for proto in ("tcp", "tcp6"):
         for line in Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]:

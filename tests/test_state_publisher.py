@@ -12,17 +12,15 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from ff_interfaces.action import Move
-from support import CellPorts, bridge_argv, python_module, sim_cell_argv
+from support import CellPorts, ProbeNode, bridge_argv, python_module, sim_cell_argv
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
@@ -37,13 +35,11 @@ def se3(t) -> pin.SE3:
     return pin.XYZQUATToSE3(np.array([tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w]))
 
 
-class Listener:
+class Listener(ProbeNode):
     """Records /tf by stamp, /tf_static, /robot_description, /joint_states, /flange_pose."""
 
     def __init__(self, context) -> None:
-        self.node = rclpy.create_node("tf_listener_probe", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        super().__init__("tf_listener_probe", context)
         self.move = ActionClient(self.node, Move, "/kawasaki/move")
         self.tf: dict[int, TFMessage] = {}
         self.static: TFMessage | None = None
@@ -68,27 +64,12 @@ class Listener:
     def _on_joints(self, msg: JointState) -> None:
         self.joints[stamp_ns(msg.header.stamp)] = list(msg.position)
 
-    def spin_until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(predicate())
-
     def run_move(self, delta_rad) -> None:
         goal = Move.Goal(kind=Move.Goal.KIND_JOINTS_RELATIVE, target=[float(v) for v in delta_rad])
-        future = self.move.send_goal_async(goal)
-        assert self.spin_until(future.done, 10.0)
-        handle = future.result()
+        handle = self.wait_future(self.move.send_goal_async(goal), 10.0)
         assert handle.accepted
-        result = handle.get_result_async()
-        assert self.spin_until(result.done, 20.0)
-        assert result.result().result.success, result.result().result.message
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
+        result = self.wait_future(handle.get_result_async(), 20.0).result
+        assert result.success, result.message
 
 
 def flange_from_tf(tf: TFMessage, static: TFMessage) -> pin.SE3:

@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bridge_probe import bridge_cell
 from fault_kit import motions_rx, report, wire_events, wire_packets
-from test_bridge_node import Probe
 
 from ff_interfaces.action import Move
-from support import CellPorts, bridge_argv, sim_cell_argv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -34,23 +33,9 @@ HOME_DEG = [0.0, 20.0, -70.0, 0.0, -90.0, 0.0]
 
 @pytest.fixture(params=["python", "as"])
 def cell(request, processes, rclpy_context, tmp_path: Path):
-    ports = CellPorts()
-    wire_log = tmp_path / "wire.log"
-    sim = processes(sim_cell_argv(ports, {"wire_log": str(wire_log),
-                                          "d71_backend": request.param}), name="sim")
-    assert sim.wait_for_output("sim_cell ready", 90), sim.output()
-    bridge = processes(bridge_argv(ports, {"speed_percent": 10}), name="bridge")
-    assert bridge.wait_for_output("kawasaki_bridge ready", 90), bridge.output()
-    probe = Probe(rclpy_context)
-    try:
-        assert probe.move.wait_for_server(timeout_sec=60.0), bridge.output()
-        assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 60.0)
-        yield {"backend": request.param, "bridge": bridge, "probe": probe,
-               "wire_log": wire_log, "sim": sim}
-    finally:
-        probe.close()
-        if bridge.alive():
-            bridge.signal(signal.SIGCONT)  # never leave it stopped for the teardown
+    with bridge_cell(processes, rclpy_context, tmp_path, {"d71_backend": request.param},
+                     {"speed_percent": 10}) as c:
+        yield c
 
 
 def test_sigstop_bridge_the_controller_holds_within_500ms(cell):
