@@ -35,22 +35,22 @@ def start_cell(profile: str):
     return robot, d71, client
 
 
-@pytest.fixture(params=list(PROFILES))
-def cell(request):
-    robot, d71, client = start_cell(request.param)
+def _serve(profile: str):
+    robot, d71, client = start_cell(profile)
     yield robot, d71, client
     client.close()
     d71.stop()
     assert not d71.errors, d71.errors
+
+
+@pytest.fixture(params=list(PROFILES))
+def cell(request):
+    yield from _serve(request.param)
 
 
 @pytest.fixture
 def ideal_cell():
-    robot, d71, client = start_cell("ideal")
-    yield robot, d71, client
-    client.close()
-    d71.stop()
-    assert not d71.errors, d71.errors
+    yield from _serve("ideal")
 
 
 def completed_ids(client: Client) -> list[int]:
@@ -120,19 +120,33 @@ def test_a_queued_move_is_checked_against_the_limits_from_the_running_moves_targ
     assert math.degrees(robot.joints()[0]) == pytest.approx(150.0, abs=0.01)
 
 
-def test_a_hold_empties_the_queue(cell):
-    robot, d71, client = cell
-    client.command(p.RawPacket(2, 5, 0, (100, 100, 100, 20, 0, 0)))  # 20 mm/s: 1 s a move
+def queue_two_slow_moves(robot: SimRobot, client: Client) -> float:
+    """At 20 mm/s (1 s a move) send two +20 mm X moves, IDs 3 (running) and 4 (waiting);
+    return the flange X [mm] before them."""
+    client.command(p.RawPacket(2, 5, 0, (100, 100, 100, 20, 0, 0)))
     x0 = x_mm(robot)
     assert client.command(p.RawPacket(3, 8, 0, X_20_MM)) == p.Reply.OK
     assert client.command(p.RawPacket(4, 8, 0, X_20_MM)) == p.Reply.OK  # waiting
+    return x0
+
+
+def assert_queue_dropped(robot: SimRobot, client: Client, x0: float) -> float:
+    """The robot stopped short of move 3's target, the waiting move 4 never starts (1.5 s
+    on: it would have by then) and neither completes; return where it stands (X [mm])."""
+    held = x_mm(robot)
+    time.sleep(1.5)
+    assert x_mm(robot) == pytest.approx(held, abs=1e-6) and held < x0 + 20.0
+    assert 3 not in completed_ids(client) and 4 not in completed_ids(client)
+    return held
+
+
+def test_a_hold_empties_the_queue(cell):
+    robot, d71, client = cell
+    x0 = queue_two_slow_moves(robot, client)
     assert wait_until(lambda: x_mm(robot) > x0 + 2.0, 3.0)
     assert client.command(p.RawPacket(5, 9, 0)) == p.Reply.OK
     assert wait_until(lambda: not robot.moving(), 2.0)
-    held = x_mm(robot)
-    time.sleep(1.5)  # the waiting move would have started by now
-    assert x_mm(robot) == pytest.approx(held, abs=1e-6) and held < x0 + 20.0
-    assert 3 not in completed_ids(client) and 4 not in completed_ids(client)
+    held = assert_queue_dropped(robot, client, x0)
     assert not client.last(21).param & 1  # not moving
     # the next relative move starts from where the arm stopped, not from a lost target
     assert client.command(p.RawPacket(6, 8, 0, (1000, 0, 0, 0, 0, 0))) == p.Reply.OK
@@ -142,17 +156,11 @@ def test_a_hold_empties_the_queue(cell):
 
 def test_a_watchdog_trip_empties_the_queue(cell):
     robot, d71, client = cell
-    client.command(p.RawPacket(2, 5, 0, (100, 100, 100, 20, 0, 0)))  # 20 mm/s: 1 s a move
-    x0 = x_mm(robot)
-    assert client.command(p.RawPacket(3, 8, 0, X_20_MM)) == p.Reply.OK
-    assert client.command(p.RawPacket(4, 8, 0, X_20_MM)) == p.Reply.OK  # waiting
+    x0 = queue_two_slow_moves(robot, client)
     client.heartbeat = False
     assert client.closed.wait(3.0)  # the watchdog ended the connection
     assert not robot.moving()
-    held = x_mm(robot)
-    time.sleep(1.5)
-    assert x_mm(robot) == pytest.approx(held, abs=1e-6) and held < x0 + 20.0
-    assert 3 not in completed_ids(client) and 4 not in completed_ids(client)
+    assert_queue_dropped(robot, client, x0)
     assert not d71.interp.vals.get("cmd.run") and not d71.interp.vals.get("cmd.pend")
 
 
