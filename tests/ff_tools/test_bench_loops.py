@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
+import yaml
 from bench_bag import write_bench_bag
 
 from ff_tools.bench import loops
+from support import CELL_YAML
 
 
 def figures(**over) -> dict:
@@ -75,3 +77,10 @@ def test_the_default_mode_is_the_one_cell_yaml_selects():
     assert loops.default_mode(modes, {**cell, "loop_location": "controller",
                                       "loop_mode": "x"}) == "controller"
     assert loops.default_mode({"a": {"loop_mode": "y"}}, cell) == ""
+
+
+def test_the_cells_default_loop_is_a_compared_mode_and_the_seed_waits():
+    block = yaml.safe_load(CELL_YAML.read_text())["ff_control"]["ros__parameters"]
+    names = {k for changes in loops.MODES.values() for k in changes}
+    assert loops.default_mode(loops.MODES, {n: block[n] for n in names}) == block["loop_mode"]
+    assert loops.SEED[1]["loop_mode"] == "waiting"
