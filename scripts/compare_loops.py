@@ -23,7 +23,8 @@ speed over 10 ms from the push onset, the push shaded, the admittance target and
 ``--markdown FILE`` writes the README's table (ff_tools.bench.loops_report: a row per figure
 with its target, a column per loop, ``ideal | d71_conservative`` in each cell, misses
 marked); ``--from-json FILE`` takes an earlier run's ``--json`` output instead of running the
-cell (its bags must still be where it recorded them for ``--plot``).
+cell (repeatable: one run per profile gives one table; the bags must still be where they
+were recorded for ``--plot``).
 
 With ``--settling``, the earlier comparison (settling after the release) instead: it
 starts the whole simulated cell (sim_cell, bridge, Net F/T node, ff_control) once and runs
@@ -75,15 +76,17 @@ def main() -> int:
     parser.add_argument("--all-modes", action="store_true",
                         help="--plot: a panel for every loop, not only seed-style + default")
     parser.add_argument("--markdown", type=Path, help="write the README's table to this file")
-    parser.add_argument("--from-json", type=Path, metavar="FILE",
-                        help="report on an earlier run's --json output instead of running")
+    parser.add_argument("--from-json", type=Path, metavar="FILE", action="append",
+                        help="report on an earlier run's --json output instead of running "
+                             "(repeatable: the profiles of several runs in one table)")
     parser.add_argument("--settling", action="store_true",
                         help="the earlier settling comparison instead")
     parser.add_argument("--log-dir", type=Path, help="--settling: node logs")
     args = parser.parse_args()
     if not args.settling:
         if args.from_json:
-            result = _load_result(args.from_json)
+            result = {"profiles": [p for path in args.from_json
+                                   for p in _load_result(path)["profiles"]]}
         else:
             result = loops.run(args.runs, tuple(args.profile or loops.PROFILES),
                                bag_dir=args.bag)
