@@ -229,9 +229,10 @@ def figure(bag: Path | str, all_modes: bool = False):
     force = by_mode[modes[0]][0].push.force_n
     target = ADMITTANCE_TARGET * force
     peak = max(float(np.max(tr.mm_s, initial=0.0)) for m in modes for tr in by_mode[m])
-    height = 1.6 + 2.3 * len(modes)            # [in]
+    # Constrained layout keeps the two-line title and the legend below clear of the panels
+    # whatever their number.
     fig, axes = plt.subplots(len(modes), 1, sharex=True, sharey=True, squeeze=False,
-                             figsize=(9.0, height))
+                             figsize=(9.0, 1.4 + 2.2 * len(modes)), layout="constrained")
     for ax, mode in zip(axes[:, 0], modes, strict=True):
         runs = by_mode[mode]
         for tr in runs[1:]:                    # later pushes behind, thin
@@ -265,8 +266,7 @@ def figure(bag: Path | str, all_modes: bool = False):
             if label not in labels:
                 handles.append(h)
                 labels.append(label)
-    fig.tight_layout(rect=(0.0, 0.3 / height, 1.0, 1.0))  # legend below
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8,
                frameon=False)
     return fig
 
@@ -285,7 +285,8 @@ def plot_bag(bag: Path | str, out: Path | str, all_modes: bool = False) -> Path:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         path = out / f"flange_speed_{profile}{'_all_modes' if all_modes else ''}.png"
-        fig.savefig(path, dpi=100)
+        # Small enough to commit (< 200 kB): a coarser raster for the tall all-loops figure.
+        fig.savefig(path, dpi=100 if len(fig.axes) <= 3 else 80)
     finally:
         plt.close(fig)
     return path
