@@ -36,7 +36,7 @@ BUILD = ROOT / "build"
 #: ROS 2 install has but PyPI lacks (COLCON_IGNORE keeps them out of a cell PC's colcon build).
 INTERFACE_PACKAGES = (ROOT / "ff_interfaces", ROOT / "pypi_only" / "tf2_msgs")
 PY_PACKAGES = ("kawasaki_bridge", "netft_node", "ff_control", "sim_cell", "ff_tools",
-               "ff_params")
+               "ff_params", "ff_cdr")
 WHEEL_BUILDER_INCLUDE = "/opt/python/cp311-cp311/include/python3.11"
 WHEEL_BUILDER_NUMPY = "/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include"
 
@@ -222,7 +222,8 @@ def import_check() -> None:
             "from ff_interfaces.action import ForceFeedback, Move;"
             "from ff_interfaces.msg import ControllerStatus, JointMoments;"
             "from tf2_msgs.msg import TFMessage;"
-            "import kawasaki_bridge, netft_node, ff_control, sim_cell, ff_tools, ff_params")
+            "import kawasaki_bridge, netft_node, ff_control, sim_cell, ff_tools, ff_params, "
+            "ff_cdr")
     run([str(venv_python()), "-c", code], "import check (rclpy, ff_interfaces, pinocchio, "
         "project packages)", env=bare_env())
 

@@ -34,7 +34,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from ff_control import params, trace
+from ff_control import events, params, trace
 from ff_control.averager import SampleAverager
 from ff_control.bridge_mover import BridgeMover
 from ff_control.emergency import EmergencyHold
@@ -103,6 +103,7 @@ class ControlNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self.config.diagnostics_period, self._diagnostics)
         self._ready_timer = self.create_timer(READY_PERIOD, self._check_ready)
+        events.drop_default_handlers(self)
         if not self.config.clamp_steps:
             self.get_logger().warning("clamp_steps is false: increments are not clamped "
                                       "(only step_limit_* aborts)")

@@ -5,9 +5,16 @@ Subscribes the Net F/T wrench (``wrench_topic``), /joint_states, /flange_pose,
 (ft_sensor), /ff_control/wrench_base (base_link) and /ff_control/reduced_moments on every
 sample, feeds the goal runner's :class:`~ff_control.averager.SampleAverager` and its
 per-sample wrench check, and while the controller runs the loop streams the base-frame
-error on /kawasaki/controller_wrench. It is composed with the ``ff_control`` node in
-``ff_control.node.main`` on one executor; both run their callbacks on that executor's thread,
-so a parameter change (:meth:`SensingNode.apply`) never races a sample.
+error on /kawasaki/controller_wrench.
+
+The per-sample messages never become Python messages: the wrench is taken as CDR bytes
+(``raw=True``) and read with one ``struct`` call, the three outputs are packed the same way
+(:mod:`ff_cdr`), and no pub/sub of this node keeps rclpy's default QoS-event handlers
+(:mod:`ff_control.events`); the wrench subscription has its own "incompatible QoS" warning.
+
+It is composed with the ``ff_control`` node in ``ff_control.node.main`` on one executor;
+both run their callbacks on that executor's thread, so a parameter change
+(:meth:`SensingNode.apply`) never races a sample.
 """
 
 from __future__ import annotations
@@ -18,11 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ff_control import trace
+from ff_cdr import CdrError, JointMomentsPacker, WrenchStampedPacker, WrenchStampedReader
+from ff_control import events, trace
 from ff_control.averager import SampleAverager
 from ff_control.compensation import Compensator, ToolCalibration
 from ff_control.errors import ControlError
@@ -92,15 +101,16 @@ class SensingNode(Node):
         self._warned_no_joints = False
         self._trace = trace.samples_from_env()      # None unless benchmarking
         state_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self._pub_comp = self.create_publisher(WrenchStamped, "/ff_control/wrench_compensated",
-                                               10)
-        self._pub_base = self.create_publisher(WrenchStamped, "/ff_control/wrench_base", 10)
-        self._pub_moments = self.create_publisher(JointMoments, "/ff_control/reduced_moments",
-                                                  10)
-        self._pub_ctrl_wrench = self.create_publisher(WrenchStamped,
-                                                      "/kawasaki/controller_wrench", 10)
-        self._wrench_sub = self.create_subscription(WrenchStamped, config.wrench_topic,
-                                                    self._on_wrench, SENSOR_QOS)
+        pub = self.create_publisher
+        self._pub_comp = pub(WrenchStamped, "/ff_control/wrench_compensated", 10)
+        self._pub_base = pub(WrenchStamped, "/ff_control/wrench_base", 10)
+        self._pub_moments = pub(JointMoments, "/ff_control/reduced_moments", 10)
+        self._pub_ctrl_wrench = pub(WrenchStamped, "/kawasaki/controller_wrench", 10)
+        self._reader = WrenchStampedReader()
+        self._pack_comp = WrenchStampedPacker("ft_sensor")
+        self._pack_base = WrenchStampedPacker("base_link")
+        self._pack_moments = JointMomentsPacker("base_link")
+        self._wrench_sub = self._wrench_subscription(config.wrench_topic)
         self.create_subscription(JointState, "/joint_states", self._on_joints, SENSOR_QOS)
         self.create_subscription(PoseStamped, "/flange_pose", self._on_flange_pose, state_qos)
         self.create_subscription(ControllerStatus, "/kawasaki/status", self._on_status,
@@ -111,12 +121,19 @@ class SensingNode(Node):
             WrenchStamped, "/netft/bias_offset", self._on_sensor_bias,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self._msg_comp = WrenchStamped()
-        self._msg_comp.header.frame_id = "ft_sensor"
-        self._msg_base = WrenchStamped()
-        self._msg_base.header.frame_id = "base_link"
-        self._msg_moments = JointMoments()
-        self._msg_moments.header.frame_id = "base_link"
+        events.drop_default_handlers(self, keep=(self._wrench_sub,))
+
+    def _wrench_subscription(self, topic: str):
+        # Raw CDR in (read by self._reader); the one QoS warning kept is the input's.
+        warn = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos,
+                                          use_default_callbacks=False)
+        return self.create_subscription(WrenchStamped, topic, self._on_wrench, SENSOR_QOS,
+                                        event_callbacks=warn, raw=True)
+
+    def _on_incompatible_qos(self, event) -> None:
+        self.get_logger().warning(
+            f"a publisher of {self.config.wrench_topic} offers an incompatible QoS (policy "
+            f"{event.last_policy_kind}): its samples do not arrive", throttle_duration_sec=5.0)
 
     # -- configuration (executor thread) ----------------------------------------------------
 
@@ -130,8 +147,7 @@ class SensingNode(Node):
             self.pipeline = pipeline
         if config.wrench_topic != old.wrench_topic:
             self.destroy_subscription(self._wrench_sub)
-            self._wrench_sub = self.create_subscription(WrenchStamped, config.wrench_topic,
-                                                        self._on_wrench, SENSOR_QOS)
+            self._wrench_sub = self._wrench_subscription(config.wrench_topic)
 
     @property
     def compensating(self) -> bool:
@@ -199,12 +215,17 @@ class SensingNode(Node):
         self.get_logger().info(f"sensor tare {np.round(self._sensor_bias, 4).tolist()} "
                                "added back to the wrench before compensation")
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
+    def _on_wrench(self, data: bytes) -> None:
         start_ns = time.monotonic_ns()
-        self._take_wrench(msg)
+        try:
+            stamp_ns, wrench = self._reader.read(data)
+        except CdrError as err:
+            self.get_logger().warning(f"{self.config.wrench_topic}: sample dropped: {err}",
+                                      throttle_duration_sec=2.0)
+            return
+        self._take_wrench(stamp_ns, wrench)
         if self._trace is not None:
-            stamp = msg.header.stamp
-            self._trace.sample(start_ns, stamp.sec * 1_000_000_000 + stamp.nanosec)
+            self._trace.sample(start_ns, stamp_ns)
 
     def destroy_node(self) -> None:
         if self._trace is not None:
@@ -212,7 +233,8 @@ class SensingNode(Node):
             self._trace = None
         super().destroy_node()
 
-    def _take_wrench(self, msg: WrenchStamped) -> None:
+    def _take_wrench(self, stamp_ns: int, wrench: tuple[float, ...]) -> None:
+        """One sample: Fx, Fy, Fz [N], Tx, Ty, Tz [N·m] in ft_sensor, stamped [ns]."""
         compensator = self.pipeline.compensator
         if not compensator.ready:
             if not self._warned_no_joints:
@@ -220,45 +242,25 @@ class SensingNode(Node):
                                           "not compensating")
                 self._warned_no_joints = True
             return
-        f, t = msg.wrench.force, msg.wrench.torque
         b = self._sensor_bias
-        sample = compensator.process((f.x + b[0], f.y + b[1], f.z + b[2],
-                                      t.x + b[3], t.y + b[4], t.z + b[5]))
+        sample = compensator.process((wrench[0] + b[0], wrench[1] + b[1], wrench[2] + b[2],
+                                      wrench[3] + b[3], wrench[4] + b[4], wrench[5] + b[5]))
         base = sample.wrench_in_base
-        stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         self.sample_time = time.monotonic()
         delay = (time.time_ns() - stamp_ns) * 1e-9    # ROS time is the system clock here
         if delay > self.max_delay:
             self.max_delay = delay
         self.averager.add(stamp_ns, base, sample.reduced_moments)
         self.last_base = base
-        self._publish(stamp, sample)
+        self._publish(stamp_ns, sample)
         self.runner.on_sample(base)
         setpoint = self.runner.streamed_setpoint()
         if setpoint is not None:
-            out = WrenchStamped()
-            out.header.stamp = stamp
-            out.header.frame_id = "base_link"
-            e = base + setpoint
-            out.wrench.force.x, out.wrench.force.y, out.wrench.force.z = e[:3].tolist()
-            out.wrench.torque.x, out.wrench.torque.y, out.wrench.torque.z = e[3:].tolist()
-            self._pub_ctrl_wrench.publish(out)
+            self._pub_ctrl_wrench.publish(
+                self._pack_base.pack(stamp_ns, (base + setpoint).tolist()))
 
-    def _publish(self, stamp, sample) -> None:
-        comp, base = self._msg_comp, self._msg_base
-        values = sample.wrench_in_sensor.tolist()
-        comp.header.stamp = stamp
-        w = comp.wrench
-        w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z = values
-        self._pub_comp.publish(comp)
-        values = sample.wrench_in_base.tolist()
-        base.header.stamp = stamp
-        w = base.wrench
-        w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z = values
-        self._pub_base.publish(base)
-        moments = self._msg_moments
-        moments.header.stamp = stamp
-        moments.moments = sample.reduced_moments.tolist()
-        moments.projection = self.pipeline.projection
-        self._pub_moments.publish(moments)
+    def _publish(self, stamp_ns: int, sample) -> None:
+        self._pub_comp.publish(self._pack_comp.pack(stamp_ns, sample.wrench_in_sensor.tolist()))
+        self._pub_base.publish(self._pack_base.pack(stamp_ns, sample.wrench_in_base.tolist()))
+        self._pub_moments.publish(self._pack_moments.pack(
+            stamp_ns, sample.reduced_moments.tolist(), self.pipeline.projection))

@@ -54,6 +54,12 @@ FEEDBACK_PERIOD = 0.1  # [s] Move feedback while waiting
 #: streaming relative moves). A further Move goal ends at once with reply code 4 (busy).
 QUEUE_DEPTH = 2
 RELATIVE_KINDS = (p.Com.MOVE_JOINTS_REL, p.Com.MOVE_FLANGE_REL)
+#: [s] a finished Move goal's result is kept this long. Every client asks for the result as
+#: soon as its goal is accepted (ff_control, ff_tools.client), so it is answered at the goal's
+#: end. Each kept goal is listed in every /kawasaki/move/_action/status message (one per
+#: goal state change): at 10-50 increments/s, rclpy's default 900 s (or 30 s) made that
+#: thousands of GoalStatus entries that every action client decodes several times per goal.
+RESULT_TIMEOUT = 3.0
 
 
 @dataclass
@@ -110,10 +116,7 @@ class BridgeNode(Node):
         self._move_server = ActionServer(
             self, Move, "/kawasaki/move", execute_callback=self._execute_move,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-            callback_group=serve,
-            # Results are fetched at once by the control loop; keeping every finished
-            # increment for rclpy's default 900 s grows the node's memory in long runs.
-            result_timeout=30)
+            callback_group=serve, result_timeout=RESULT_TIMEOUT)
         self.create_service(Trigger, "/kawasaki/hold", self._on_hold, callback_group=serve)
         self.create_service(ControllerLoop, "/kawasaki/controller_loop",
                             self._on_controller_loop, callback_group=serve)

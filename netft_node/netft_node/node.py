@@ -31,11 +31,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from ff_cdr import CdrError, WrenchStampedPacker
 from ff_params.ros import declare as declare_parameters
 from netft_node import params as P
 from netft_node import rdt, trace
 from netft_node.calibration import Calibration, fetch_calibration
-from netft_node.cdr import WrenchStampedPacker, row_stamps
+from netft_node.cdr import row_stamps
 from netft_node.errors import CalibrationError, NetFTError, ParameterError
 from netft_node.kalman import WrenchKalman
 from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
@@ -72,8 +73,11 @@ class NetFTNode(Node):
         self._dropped_faulty = 0
         self._last_level = None
         # The wrench topics are published as serialized CDR (one struct call per message,
-        # netft_node.cdr); subscribers receive ordinary WrenchStamped messages.
-        self._packer = WrenchStampedPacker(p.frame_id)
+        # ff_cdr); subscribers receive ordinary WrenchStamped messages.
+        try:
+            self._packer = WrenchStampedPacker(p.frame_id)
+        except CdrError as err:
+            raise ParameterError(f"frame_id: {err}") from err
         self._trace = trace.from_env()        # None unless benchmarking
         # ROS time is the system clock unless use_sim_time (fixed at start, like every
         # parameter of this node): then the stamp is one time_ns() call, not a Time object.

@@ -1,0 +1,144 @@
+"""The sensing node over real DDS: raw CDR in, packed CDR out, no default QoS-event handlers."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import WrenchStamped
+from rclpy.event_handler import EventHandler
+from sensor_msgs.msg import JointState
+
+from ff_control.events import drop_default_handlers
+from ff_control.kinematics import JOINT_NAMES
+from ff_control.node import ControlNode
+from ff_control.sensing import SENSOR_QOS, Pipeline, SensingNode
+from ff_interfaces.msg import JointMoments
+
+JOINTS = np.radians([10.0, 20.0, -80.0, 5.0, -70.0, 15.0])
+WRENCH = (3.5, -12.25, 41.0, 0.125, -0.5, 0.75)          # N, N·m in ft_sensor
+
+
+def _collect(node, msg_type, topic, into, lock):
+    def keep(msg) -> None:
+        with lock:
+            into.append(msg)
+    return node.create_subscription(msg_type, topic, keep, 10)
+
+
+@pytest.fixture
+def nodes(rclpy_context, ros_domain_id):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    control = ControlNode(context=rclpy_context)
+    sensing = SensingNode(control.config, control.pipeline, control.averager, control.runner,
+                          context=rclpy_context)
+    control.attach(sensing)
+    feeder = rclpy.create_node("sensing_feeder", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for node in (control, sensing, feeder):
+        executor.add_node(node)
+    try:
+        yield control, sensing, feeder, executor
+    finally:
+        executor.shutdown()
+        for node in (sensing, control, feeder):
+            node.destroy_node()     # destroys the pubs/subs whose handlers were dropped
+
+
+def _spin_until(executor, done, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not done():
+        executor.spin_once(timeout_sec=0.02)
+    return done()
+
+
+def test_a_sample_is_taken_raw_and_published_packed(nodes):
+    control, sensing, feeder, executor = nodes
+    lock = threading.Lock()
+    comp, base, moments = [], [], []
+    _collect(feeder, WrenchStamped, "/ff_control/wrench_compensated", comp, lock)
+    _collect(feeder, WrenchStamped, "/ff_control/wrench_base", base, lock)
+    _collect(feeder, JointMoments, "/ff_control/reduced_moments", moments, lock)
+    jpub = feeder.create_publisher(JointState, "/joint_states", SENSOR_QOS)
+    wpub = feeder.create_publisher(WrenchStamped, control.config.wrench_topic, SENSOR_QOS)
+    joints = JointState(name=list(JOINT_NAMES), position=JOINTS.tolist())
+    msg = WrenchStamped()
+    msg.header.frame_id = "ft_sensor"
+    f, t = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z, t.x, t.y, t.z = WRENCH
+    stamps: list[int] = []
+
+    def received() -> bool:
+        jpub.publish(joints)
+        if sensing.joints is not None:
+            stamp_ns = time.time_ns()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            stamps.append(stamp_ns)
+            wpub.publish(msg)
+        with lock:
+            return min(len(comp), len(base), len(moments)) >= 3
+
+    assert _spin_until(executor, received), "no compensated sample came back"
+    # The same compensation, computed here from the typed values.
+    expected = Pipeline.build(control.config).compensator
+    expected.set_joints(JOINTS)
+    want = expected.process(WRENCH)
+    assert control.averager.last_stamp_ns in stamps
+    with lock:
+        for out, frame, values in ((comp, "ft_sensor", want.wrench_in_sensor),
+                                   (base, "base_link", want.wrench_in_base)):
+            for m in out:
+                assert m.header.frame_id == frame
+                w = m.wrench
+                got = [w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z]
+                np.testing.assert_allclose(got, values, rtol=0, atol=1e-12)
+                assert m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec in stamps
+        for m in moments:
+            np.testing.assert_allclose(m.moments, want.reduced_moments, rtol=0, atol=1e-12)
+            assert m.projection == sensing.pipeline.projection
+            assert m.header.frame_id == "base_link"
+
+
+def test_bytes_that_are_not_a_wrench_are_dropped(nodes):
+    control, sensing, feeder, executor = nodes
+    jpub = feeder.create_publisher(JointState, "/joint_states", SENSOR_QOS)
+    wpub = feeder.create_publisher(WrenchStamped, control.config.wrench_topic, SENSOR_QOS)
+    joints = JointState(name=list(JOINT_NAMES), position=JOINTS.tolist())
+    assert _spin_until(executor, lambda: jpub.publish(joints) or sensing.joints is not None)
+    for _ in range(20):
+        wpub.publish(b"\x00\x01\x00\x00" + bytes(9))       # a truncated message
+        executor.spin_once(timeout_sec=0.02)
+    assert control.averager.samples == 0
+    good = WrenchStamped()
+    good.header.stamp.sec = 1
+    assert _spin_until(executor, lambda: wpub.publish(good) or control.averager.samples > 0)
+
+
+def test_only_the_wrench_subscription_keeps_a_qos_event_handler(nodes):
+    control, sensing, _feeder, _executor = nodes
+    assert not [w for w in control.waitables if isinstance(w, EventHandler)]
+    kept = [w for w in sensing.waitables if isinstance(w, EventHandler)]
+    assert len(kept) == 1
+    assert list(sensing._wrench_sub.event_handlers) == kept
+
+
+def test_drop_default_handlers_keeps_what_is_asked(rclpy_context):
+    import rclpy
+
+    node = rclpy.create_node("drop_handlers_check", context=rclpy_context)
+    try:
+        pub = node.create_publisher(WrenchStamped, "/drop_check", 10)
+        sub = node.create_subscription(WrenchStamped, "/drop_check", lambda _m: None, 10)
+        kept = len(sub.event_handlers)
+        assert kept and pub.event_handlers
+        removed = drop_default_handlers(node, keep=(sub,))
+        assert removed >= 2      # the publisher's and /parameter_events'
+        assert [w for w in node.waitables if isinstance(w, EventHandler)] == \
+            list(sub.event_handlers)
+        assert node.destroy_publisher(pub) and node.destroy_subscription(sub)
+    finally:
+        node.destroy_node()
