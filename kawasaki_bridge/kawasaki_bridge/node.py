@@ -68,6 +68,18 @@ class _InFlight:
 
     handle: CommandHandle
     joints_after: tuple[float, ...] | None
+
+
+@dataclass
+class _Sent:
+    """What the acceptance of a Move goal did: ``entry`` None when nothing went out."""
+
+    started: float                  # [s] monotonic, the goal's acceptance
+    entry: _InFlight | None
+    holds: int
+    message: str
+    code: int
+    joints: tuple | None
 SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 STOP_LIMIT = 12.0  # [s] the clean-up after a stop signal takes at most this long
 
@@ -104,6 +116,7 @@ class BridgeNode(Node):
         self._holds = 0  # holds sent; a move running across a hold never completes
         self._flight: list[_InFlight] = []  # motion commands on the controller, in order
         self._flight_lock = threading.Lock()  # check + send of a move are one step
+        self._sent: dict[bytes, _Sent] = {}   # accepted goals whose execution has not begun
         self._last_pub = 0.0
         self._last_status_connected: bool | None = None
 
@@ -116,6 +129,7 @@ class BridgeNode(Node):
         self._move_server = ActionServer(
             self, Move, "/kawasaki/move", execute_callback=self._execute_move,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
+            handle_accepted_callback=self._on_accepted,
             callback_group=serve, result_timeout=RESULT_TIMEOUT)
         self.create_service(Trigger, "/kawasaki/hold", self._on_hold, callback_group=serve)
         self.create_service(ControllerLoop, "/kawasaki/controller_loop",
@@ -255,6 +269,32 @@ class BridgeNode(Node):
     def _on_goal(self, goal_request) -> GoalResponse:
         return GoalResponse.REJECT if self._closing else GoalResponse.ACCEPT
 
+    def _on_accepted(self, goal_handle) -> None:
+        """Send the move now, on the thread that took the goal, then schedule its execution.
+
+        rclpy runs the execute callback as a new executor task, which starts only at the
+        executor's next wake-up (a guard condition, a wait-set rebuild and a hand-over to a
+        pool thread later): the packet does not wait for that. The execute callback then
+        only follows the command to its end.
+        """
+        with self._running_cv:
+            self._running += 1      # stop_io waits for this goal from here on
+        try:
+            sent = self._send(goal_handle.request)
+            with self._goals_lock:
+                self._sent[_goal_key(goal_handle)] = sent
+        finally:
+            with self._running_cv:
+                self._running -= 1
+                self._running_cv.notify_all()
+        goal_handle.execute()
+
+    def _send(self, goal) -> _Sent:
+        started = time.monotonic()
+        if self._trace is not None:
+            self._trace.goal_started(int(goal.kind))
+        return _Sent(started, *self._send_move(goal))
+
     def _on_cancel(self, goal_handle) -> CancelResponse:
         # Wake the goal's execute loop now: it sends the hold (Com 9) and ends the goal.
         with self._goals_lock:
@@ -332,11 +372,14 @@ class BridgeNode(Node):
 
     def _run_move(self, goal_handle) -> Move.Result:
         goal = goal_handle.request
-        started = time.monotonic()
         kind = int(goal.kind)
-        if self._trace is not None:
-            self._trace.goal_started(kind)
-        entry, holds, message, code, joints = self._send_move(goal)
+        key = _goal_key(goal_handle)
+        with self._goals_lock:
+            sent = self._sent.pop(key, None)
+        if sent is None:        # accepted elsewhere than _on_accepted (not in this node)
+            sent = self._send(goal)
+        started, entry, holds = sent.started, sent.entry, sent.holds
+        message, code, joints = sent.message, sent.code, sent.joints
         if entry is None:
             ok = code == Move.Result.REPLY_OK
             if not ok:
@@ -348,7 +391,6 @@ class BridgeNode(Node):
         target = handle.packet.values
         wake = threading.Event()
         handle.add_done_callback(lambda _h: wake.set())
-        key = _goal_key(goal_handle)
         with self._goals_lock:
             self._goals[key] = wake
         timeout = goal.timeout if goal.timeout > 0 else self.cfg["move_timeout"]

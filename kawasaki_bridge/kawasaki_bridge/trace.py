@@ -1,9 +1,10 @@
 """Optional trace of the Move goals the bridge starts, for the latency benchmark.
 
 Off by default. With the environment variable ``KAWASAKI_BRIDGE_TRACE`` set to a file path,
-the bridge appends one line per Move goal whose execution starts::
+the bridge appends one line per Move goal it accepts, just before it checks and sends the
+goal's packet::
 
-    <monotonic ns at the start of the goal's execution> <kind>
+    <monotonic ns at the goal's acceptance> <kind>
 
 ``ff_tools.bench.latency`` splits "increment sent by ff_control -> motion packet at the
 D71" there: the action hop (ff_control's send to this line) and the bridge (this line to
@@ -29,7 +30,7 @@ class MoveTrace:
         self._file = open(path, "a", buffering=1, encoding="ascii")  # noqa: SIM115
 
     def goal_started(self, kind: int) -> None:
-        """Record that a Move goal of ``kind`` (the Com number) begins executing now."""
+        """Record that a Move goal of ``kind`` (the Com number) was accepted now."""
         line = f"{time.monotonic_ns()} {int(kind)}\n"
         with self._lock:
             self._file.write(line)

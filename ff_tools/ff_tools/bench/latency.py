@@ -13,7 +13,7 @@ benchmark sets its environment variable):
 - ff_control (``FF_CONTROL_TRACE``): per increment the header stamp of the newest sample it
   was computed from and the time it was handed to the action client (monotonic);
 - kawasaki_bridge (``KAWASAKI_BRIDGE_TRACE``, kawasaki_bridge/trace.py): when each Move
-  goal's execution began (monotonic);
+  goal was accepted, right before its packet is checked and sent (monotonic);
 - the D71 emulator's wire log: when the Com 3/8 packet arrived (monotonic).
 
 The header stamp ties a cycle's first three traces together; the first bridge goal and the
@@ -22,8 +22,8 @@ first packet after the increment (before the next one) close it. Parts of a cycl
 - sensor node: record arrival -> ff_control's sample callback (of which, in netft_node:
   arrival -> published);
 - control decision: sample callback -> increment handed to the action client;
-- action hop: increment sent -> the bridge's Move execution begins;
-- bridge: execution begins -> packet at the D71.
+- action hop: increment sent -> the bridge accepts the Move goal;
+- bridge: accepted -> packet at the D71 (the target check, the I/O thread's write).
 
 Both clocks are the machine's; the system-minus-monotonic offset is read here. The packet is
 stamped after the emulator read it: an upper bound of "leaving the bridge". Parts missing
@@ -50,8 +50,8 @@ PARTS = ("sensor_node", "netft_node", "decision", "action", "bridge")
 PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample callback)",
               "netft_node": "  of which in netft_node (arrival -> published)",
               "decision": "control decision (sample callback -> increment sent)",
-              "action": "action hop (increment sent -> bridge executes the Move)",
-              "bridge": "bridge (Move execution -> packet at the D71)"}
+              "action": "action hop (increment sent -> bridge accepts the Move)",
+              "bridge": "bridge (Move accepted -> packet at the D71)"}
 TRACE_ENV = {"increments": "FF_CONTROL_TRACE", "samples": "FF_CONTROL_SAMPLE_TRACE",
              "netft": "NETFT_NODE_TRACE", "bridge": "KAWASAKI_BRIDGE_TRACE"}
 
@@ -130,7 +130,7 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         offset_ns: system clock minus monotonic clock [ns].
         samples: ff_control's sample trace rows (callback start monotonic ns, stamp ns, ...).
         netft: netft_node's rows (arrival ns, stamp ns, published ns; system clock).
-        bridge: the bridge's rows (goal execution start monotonic ns, kind).
+        bridge: the bridge's rows (goal acceptance monotonic ns, kind).
 
     Returns:
         Arrays of equal length, one entry per increment matched to a packet: ``total``
