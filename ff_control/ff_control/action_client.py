@@ -10,8 +10,9 @@ response", a future that never completes) or two threads delete one entry (``Key
 in the executor, issue 17.2). Retire this class once the rclpy in use has that fix.
 
 Here sending a request and handling a response (``execute``) hold one lock, so neither sees
-the other half-done. ff_control itself also keeps its move client on a single-threaded
-executor (``ff_control.node.BridgeMover``); the lock is for clients shared across threads.
+the other half-done. ff_control's goal thread sends its Move goals
+(``ff_control.bridge_mover.BridgeMover``) while the single-threaded executor handles the
+responses; their futures belong to the executor, so done callbacks always run there.
 Feedback callbacks run under the lock and must not block.
 """
 
@@ -53,6 +54,12 @@ class LockedActionClient(ActionClient):
     def _remove_pending_result_request(self, future):
         with self._request_lock:
             super()._remove_pending_result_request(future)
+
+    def take_data(self):
+        # The executor's take of responses, results, feedback and status: never at the same
+        # time as another thread's send on the same rcl action client.
+        with self._request_lock:
+            return super().take_data()
 
     async def execute(self, taken_data):
         # ActionClient.execute awaits nothing but a feedback callback, which is a plain
