@@ -94,8 +94,10 @@ class ControlNode(Node):
         self.goal_active = False        # from acceptance to the result (executor thread)
         self._rejected = ""
         self._ready = False
-        self._crash_gc = self.create_guard_condition(self._raise_crash)
-        self._wake_gc = self.create_guard_condition(lambda: None)
+        # One guard condition wakes the executor from other threads: a goal's end (resume
+        # _execute now, not at the next sample) and a crash (raise it there). Every entity is
+        # rebuilt into the executor's wait set on each of its ~1000 wake-ups a second.
+        self._wake_gc = self.create_guard_condition(self._raise_crash)
         self._server = ActionServer(
             self, ForceFeedback, "/force_feedback", self._execute,
             goal_callback=self._on_goal, cancel_callback=lambda _h: CancelResponse.ACCEPT)
@@ -135,7 +137,7 @@ class ControlNode(Node):
 
     def _check_ready(self) -> None:
         if self.not_ready() is None:
-            self._ready_timer.cancel()
+            self.destroy_timer(self._ready_timer)      # not left in the wait set
             self._ready = True
             self.get_logger().info("ff_control ready")
             print("ff_control ready", flush=True)
@@ -203,7 +205,7 @@ class ControlNode(Node):
         """A thread other than the executor's died: make the executor raise it (then exit)."""
         if self.crash is None:
             self.crash = err
-        self._crash_gc.trigger()
+        self._wake_gc.trigger()
 
     def _raise_crash(self) -> None:
         if self.crash is not None:

@@ -27,6 +27,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -82,8 +83,11 @@ class SensingNode(Node):
 
     def __init__(self, config, pipeline: Pipeline, averager: SampleAverager,
                  runner: GoalRunner, **kwargs) -> None:
+        # No services at all (parameters, type descriptions): an internal node whose every
+        # entity would be rebuilt into the executor's wait set on each wake-up.
+        overrides = [Parameter("start_type_description_service", value=False)]
         super().__init__("ff_control_sensing", start_parameter_services=False,
-                         enable_rosout=False, **kwargs)
+                         enable_rosout=False, parameter_overrides=overrides, **kwargs)
         self.config = config
         self.pipeline = pipeline
         self.averager = averager
