@@ -289,10 +289,11 @@ class BridgeNode(Node):
         goal_handle.execute()
 
     def _send(self, goal) -> _Sent:
-        started = time.monotonic()
+        started_ns = time.monotonic_ns()
+        sent = _Sent(started_ns * 1e-9, *self._send_move(goal))
         if self._trace is not None:
-            self._trace.goal_started(int(goal.kind))
-        return _Sent(started, *self._send_move(goal))
+            self._trace.goal_sent(started_ns, int(goal.kind))
+        return sent
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         # Wake the goal's execute loop now: it sends the hold (Com 9) and ends the goal.

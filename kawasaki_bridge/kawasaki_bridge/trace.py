@@ -1,14 +1,15 @@
 """Optional trace of the Move goals the bridge starts, for the latency benchmark.
 
 Off by default. With the environment variable ``KAWASAKI_BRIDGE_TRACE`` set to a file path,
-the bridge appends one line per Move goal it accepts, just before it checks and sends the
-goal's packet::
+the bridge appends one line per Move goal it accepts, once it has checked the goal and
+queued its packet to the D71 I/O thread::
 
-    <monotonic ns at the goal's acceptance> <kind>
+    <monotonic ns at the goal's acceptance> <kind> <monotonic ns when the packet was queued>
 
 ``ff_tools.bench.latency`` splits "increment sent by ff_control -> motion packet at the
 D71" there: the action hop (ff_control's send to this line) and the bridge (this line to
-the packet in the D71 emulator's wire log). When the variable is unset the node holds
+the packet in the D71 emulator's wire log, of which the check of the target, up to the
+third column). When the variable is unset the node holds
 ``None`` and tests it once per goal.
 """
 
@@ -29,9 +30,10 @@ class MoveTrace:
         self._lock = threading.Lock()
         self._file = open(path, "a", buffering=1, encoding="ascii")  # noqa: SIM115
 
-    def goal_started(self, kind: int) -> None:
-        """Record that a Move goal of ``kind`` (the Com number) was accepted now."""
-        line = f"{time.monotonic_ns()} {int(kind)}\n"
+    def goal_sent(self, accepted_ns: int, kind: int) -> None:
+        """Record a Move goal of ``kind`` (the Com number) accepted at ``accepted_ns``
+        [monotonic ns] whose packet was queued (or refused) now."""
+        line = f"{int(accepted_ns)} {int(kind)} {time.monotonic_ns()}\n"
         with self._lock:
             self._file.write(line)
 

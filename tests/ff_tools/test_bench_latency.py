@@ -16,7 +16,7 @@ OFFSET = 1_700_000_000 * 1_000_000_000   # system minus monotonic [ns]
 
 
 def cycle(t0_mono: int, *, wait=0.3, publish=0.2, dds=0.5, decide=1.0, action=2.0,
-          bridge=0.7):
+          bridge=0.7, check=0.4):
     """The trace rows of one cycle starting with a record arriving at ``t0_mono`` [ns];
     the part durations in [ms]."""
     arrival = t0_mono
@@ -29,7 +29,7 @@ def cycle(t0_mono: int, *, wait=0.3, publish=0.2, dds=0.5, decide=1.0, action=2.
     return {"netft": (arrival + OFFSET, stamp + OFFSET, published + OFFSET),
             "sample": (callback, stamp + OFFSET, 40_000),
             "increment": (send, stamp + OFFSET, 8),
-            "bridge": (goal, 8), "rx": rx * 1e-9}
+            "bridge": (goal, 8, goal + int(check * MS)), "rx": rx * 1e-9}
 
 
 def build(cycles):
@@ -46,6 +46,7 @@ def test_parts_of_each_cycle_add_up_to_the_total():
     np.testing.assert_allclose(parts["decision"] * 1e3, 1.0)
     np.testing.assert_allclose(parts["action"] * 1e3, [2, 3, 4, 5, 6])
     np.testing.assert_allclose(parts["bridge"] * 1e3, 0.7)
+    np.testing.assert_allclose(parts["bridge_check"] * 1e3, 0.4)
     np.testing.assert_allclose(
         parts["from_arrival"], parts["sensor_node"] + parts["decision"] + parts["action"]
         + parts["bridge"])
@@ -62,7 +63,7 @@ def test_missing_traces_leave_their_parts_nan_and_unmatched_cycles_out():
     assert math.isnan(parts["decision"][0]) and not np.isnan(parts["decision"][1:]).any()
     np.testing.assert_allclose(parts["bridge"] * 1e3, 0.7)
     # A bridge goal that starts after the packet arrived is not this cycle's.
-    late = [(g + 5 * MS, k) for g, k in bridge]
+    late = [(g + 5 * MS, k, q + 5 * MS) for g, k, q in bridge]
     assert np.isnan(cycle_parts(increments, rx, OFFSET, samples, netft, late)["action"]).all()
 
 
@@ -88,13 +89,13 @@ def test_trace_files_written_by_the_nodes_are_read_back(tmp_path, monkeypatch):
     monkeypatch.setenv(bridge_trace.ENV, str(tmp_path / "bridge.trace"))
     monkeypatch.setenv(netft_trace.ENV, str(tmp_path / "netft.trace"))
     b, n = bridge_trace.from_env(), netft_trace.from_env()
-    b.goal_started(8)
+    b.goal_sent(41, 8)
     n.published(1, 2, 3)
     b.close()
     n.close()
     (tmp_path / "bridge.trace").open("a").write("123")     # torn
-    rows_b = read_columns(tmp_path / "bridge.trace", 2)
-    assert len(rows_b) == 1 and rows_b[0][1] == 8
+    rows_b = read_columns(tmp_path / "bridge.trace", 3)
+    assert len(rows_b) == 1 and rows_b[0][:2] == (41, 8) and rows_b[0][2] > 41
     assert read_columns(tmp_path / "netft.trace", 3) == [(1, 2, 3)]
     assert read_columns(tmp_path / "absent.trace", 3) == []
     monkeypatch.delenv(bridge_trace.ENV)

@@ -13,7 +13,7 @@ benchmark sets its environment variable):
 - ff_control (``FF_CONTROL_TRACE``): per increment the header stamp of the newest sample it
   was computed from and the time it was handed to the action client (monotonic);
 - kawasaki_bridge (``KAWASAKI_BRIDGE_TRACE``, kawasaki_bridge/trace.py): when each Move
-  goal was accepted, right before its packet is checked and sent (monotonic);
+  goal was accepted and when its packet was queued to the I/O thread (monotonic);
 - the D71 emulator's wire log: when the Com 3/8 packet arrived (monotonic).
 
 The header stamp ties a cycle's first three traces together; the first bridge goal and the
@@ -23,7 +23,8 @@ first packet after the increment (before the next one) close it. Parts of a cycl
   arrival -> published);
 - control decision: sample callback -> increment handed to the action client;
 - action hop: increment sent -> the bridge accepts the Move goal;
-- bridge: accepted -> packet at the D71 (the target check, the I/O thread's write).
+- bridge: accepted -> packet at the D71 (of which the target check: accepted -> queued; the
+  rest is the I/O thread's write, TCP and the emulator's read).
 
 Both clocks are the machine's; the system-minus-monotonic offset is read here. The packet is
 stamped after the emulator read it: an upper bound of "leaving the bridge". Parts missing
@@ -46,12 +47,15 @@ from .common import Row, load_average
 
 TARGET_P99_MS = 5.0        # issue 16, section 3: PC-side latency p99 on an idle machine
 MOTION_COMS = (3, 8)
-PARTS = ("sensor_node", "netft_node", "decision", "action", "bridge")
+PARTS = ("sensor_node", "netft_node", "decision", "action", "bridge", "bridge_check")
+#: Shares inside another part (not candidates for the part that dominates).
+SUBPARTS = ("netft_node", "bridge_check")
 PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample callback)",
               "netft_node": "  of which in netft_node (arrival -> published)",
               "decision": "control decision (sample callback -> increment sent)",
               "action": "action hop (increment sent -> bridge accepts the Move)",
-              "bridge": "bridge (Move accepted -> packet at the D71)"}
+              "bridge": "bridge (Move accepted -> packet at the D71)",
+              "bridge_check": "  of which the target check (accepted -> packet queued)"}
 TRACE_ENV = {"increments": "FF_CONTROL_TRACE", "samples": "FF_CONTROL_SAMPLE_TRACE",
              "netft": "NETFT_NODE_TRACE", "bridge": "KAWASAKI_BRIDGE_TRACE"}
 
@@ -130,7 +134,7 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         offset_ns: system clock minus monotonic clock [ns].
         samples: ff_control's sample trace rows (callback start monotonic ns, stamp ns, ...).
         netft: netft_node's rows (arrival ns, stamp ns, published ns; system clock).
-        bridge: the bridge's rows (goal acceptance monotonic ns, kind).
+        bridge: the bridge's rows (goal acceptance monotonic ns, kind, packet queued ns).
 
     Returns:
         Arrays of equal length, one entry per increment matched to a packet: ``total``
@@ -139,6 +143,7 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
     """
     callback = {stamp: start for start, stamp, *_ in samples}
     published = {stamp: (arrival, pub) for arrival, stamp, pub in netft}
+    queued = {row[0]: row[2] for row in bridge if len(row) > 2}
     goal_starts = sorted(start for start, *_ in bridge)
     sends = [t for t, _, _ in trace]
     out: dict[str, list[float]] = {k: [] for k in ("total", "from_arrival", *PARTS)}
@@ -165,6 +170,7 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         out["decision"].append(t_send - cb if cb is not None else nan)
         out["action"].append(goal - t_send if goal is not None else nan)
         out["bridge"].append(rx_ns - goal if goal is not None else nan)
+        out["bridge_check"].append(queued[goal] - goal if goal in queued else nan)
     return {k: np.array(v) * 1e-9 for k, v in out.items()}
 
 
@@ -194,7 +200,7 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
             values = values[np.isfinite(values)]
             tail[name] = float(values.mean()) * 1e3 if len(values) else float("nan")
     out["tail_ms"] = tail
-    candidates = {k: v for k, v in tail.items() if k != "netft_node" and np.isfinite(v)}
+    candidates = {k: v for k, v in tail.items() if k not in SUBPARTS and np.isfinite(v)}
     out["dominant"] = max(candidates, key=candidates.get) if candidates else ""
     return out
 
@@ -249,7 +255,7 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     lat = correlate(trace, rx, offset)
     load.append(load_average()[0])
     parts = cycle_parts(trace, rx, offset, read_columns(paths["samples"], 3),
-                        read_columns(paths["netft"], 3), read_columns(paths["bridge"], 2))
+                        read_columns(paths["netft"], 3), read_columns(paths["bridge"], 3))
     summary = summarize(parts)
 
     def pct(key: str, q: float) -> float:
