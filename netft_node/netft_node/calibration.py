@@ -56,17 +56,21 @@ def _unit_key(text: str) -> str:
     return re.sub(r"[\s\-.·*]", "", text).lower()
 
 
+def _unit_to_si(unit: str, aliases: dict[str, str], units: dict[str, float],
+                what: str) -> float:
+    canon = aliases.get(_unit_key(unit))
+    if canon is None:
+        raise CalibrationError(f"unknown {what} unit {unit!r} (known: {', '.join(units)})")
+    return units[canon]
+
+
 def force_unit_to_si(unit: str) -> float:
     """Return newtons per ``unit`` (any spelling the box uses).
 
     Raises:
         CalibrationError: unknown unit.
     """
-    canon = _FORCE_ALIASES.get(_unit_key(unit))
-    if canon is None:
-        raise CalibrationError(
-            f"unknown force unit {unit!r} (known: {', '.join(FORCE_UNITS)})")
-    return FORCE_UNITS[canon]
+    return _unit_to_si(unit, _FORCE_ALIASES, FORCE_UNITS, "force")
 
 
 def torque_unit_to_si(unit: str) -> float:
@@ -75,11 +79,7 @@ def torque_unit_to_si(unit: str) -> float:
     Raises:
         CalibrationError: unknown unit.
     """
-    canon = _TORQUE_ALIASES.get(_unit_key(unit))
-    if canon is None:
-        raise CalibrationError(
-            f"unknown torque unit {unit!r} (known: {', '.join(TORQUE_UNITS)})")
-    return TORQUE_UNITS[canon]
+    return _unit_to_si(unit, _TORQUE_ALIASES, TORQUE_UNITS, "torque")
 
 
 @dataclass(frozen=True)
