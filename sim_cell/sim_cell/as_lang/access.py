@@ -20,6 +20,14 @@ from sim_cell.as_lang.builtins import decode as _decode
 from sim_cell.as_lang.errors import ASError, ASRuntimeError
 
 
+def element_after(key: tuple, k: int) -> tuple:
+    """Return the key of the array element ``k`` places after ``key`` along its first index
+    (``a[i, j]`` -> ``a[i + k, j]``): the consecutive elements that DECOMPOSE, TCP_RECV,
+    TCP_SEND and the address arrays of TCP_ACCEPT / TCP_CONNECT store or read."""
+    name, idx = key
+    return (name, (idx[0] + k, *idx[1:]))
+
+
 def _bool(v: object) -> bool:
     if isinstance(v, str):
         raise ASRuntimeError(f"a string {v!r} is not a condition")

@@ -38,6 +38,7 @@ import numpy as np
 from sim_cell import fs06n
 from sim_cell.as_lang import ast as A
 from sim_cell.as_lang import values as V
+from sim_cell.as_lang.access import element_after
 from sim_cell.as_lang.builtins import as_int
 from sim_cell.as_lang.errors import ASHalt, ASRuntimeError
 from sim_cell.errors import MotionError
@@ -465,9 +466,9 @@ def _c_decompose(c, st: A.Cmd):
     def decompose(fr):
         v = loc(fr)
         parts = v.xyzoat() if isinstance(v, V.Trans) else list(map(float, v.deg))
-        d, (name, idx) = ref(fr)
+        d, key = ref(fr)
         for k, x in enumerate(parts):
-            d[(name, (idx[0] + k, *idx[1:]))] = float(x)
+            d[element_after(key, k)] = float(x)
     return decompose
 
 

@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable
 
 from sim_cell.as_lang import ast as A
+from sim_cell.as_lang.access import element_after
 from sim_cell.as_lang.builtins import as_int, check_string
 from sim_cell.as_lang.errors import ASHalt, ASRuntimeError
 
@@ -278,9 +279,8 @@ def _store_ip(ref, ip: str) -> None:
     d, key = ref
     if not isinstance(key, tuple):
         raise ASRuntimeError("the client address variable must be an array element (ip[1])")
-    name, idx = key
     for k, part in enumerate(ip.split(".")):
-        d[(name, (idx[0] + k, *idx[1:]))] = float(part)
+        d[element_after(key, k)] = float(part)
 
 
 def _c_connect(c, st: A.Cmd):
@@ -292,22 +292,26 @@ def _c_connect(c, st: A.Cmd):
         d, key = ip_ref(fr)
         if not isinstance(key, tuple):
             raise ASRuntimeError("TCP_CONNECT address must be an array element (ip[1])")
-        name, idx = key
         try:
-            ip = ".".join(str(int(d[(name, (idx[0] + k, *idx[1:]))])) for k in range(4))
+            ip = ".".join(str(int(d[element_after(key, k)])) for k in range(4))
         except KeyError:
-            raise ASRuntimeError(f"TCP_CONNECT: address {name}[] is not defined") from None
+            raise ASRuntimeError(f"TCP_CONNECT: address {key[0]}[] is not defined") from None
         set_ret(fr, float(tcp.connect(as_int("TCP_CONNECT port", port(fr)), ip,
                                       _timeout(tmo(fr), "TCP_CONNECT"))))
     return tcp_connect
 
 
+def _string_element_ref(c, arg, what: str):
+    """The ref of ``arg``, which must be a string array element: the buffer of TCP_RECV
+    and TCP_SEND (``what`` starts the error message)."""
+    if not arg.is_string or not arg.index:
+        raise ASRuntimeError(f"{what} a string array element ($buf[1])")
+    return c.ref(arg)
+
+
 def _c_recv(c, st: A.Cmd):
     set_ret, sock = c.setter(st.args[0]), c.expr(st.args[1])
-    target = st.args[2]
-    if not target.is_string or not target.index:
-        raise ASRuntimeError("TCP_RECV stores into a string array element ($buf[1])")
-    buf_ref = c.ref(target)
+    buf_ref = _string_element_ref(c, st.args[2], "TCP_RECV stores into")
     set_count = c.setter(st.args[3])
     tmo = c.expr(st.args[4])
     max_len = c.expr(st.args[5]) if len(st.args) > 5 else (lambda fr: float(MAX_LENGTH))
@@ -321,9 +325,9 @@ def _c_recv(c, st: A.Cmd):
         task = fr.task
         code, parts = tcp.recv(as_int("TCP_RECV socket", sock(fr)),
                                _timeout(tmo(fr), "TCP_RECV", whole), n, task.stop_now)
-        d, (name, idx) = buf_ref(fr)
+        d, key = buf_ref(fr)
         for k, part in enumerate(parts):
-            d[(name, (idx[0] + k, *idx[1:]))] = part
+            d[element_after(key, k)] = part
         set_count(fr, float(len(parts)))
         set_ret(fr, float(code))
     return tcp_recv
@@ -331,23 +335,20 @@ def _c_recv(c, st: A.Cmd):
 
 def _c_send(c, st: A.Cmd):
     set_ret, sock = c.setter(st.args[0]), c.expr(st.args[1])
-    source = st.args[2]
-    if not source.is_string or not source.index:
-        raise ASRuntimeError("TCP_SEND sends a string array element ($buf[1])")
-    buf_ref = c.ref(source)
+    buf_ref = _string_element_ref(c, st.args[2], "TCP_SEND sends")
     count = c.expr(st.args[3])
     tmo = c.expr(st.args[4]) if len(st.args) > 4 else (lambda fr: 1.0)
     tcp = c.interp.tcp
     whole = c.interp.profile.whole_second_timeouts
 
     def tcp_send(fr):
-        d, (name, idx) = buf_ref(fr)
+        d, first = buf_ref(fr)
         n = as_int("TCP_SEND count", count(fr))
         parts = []
         for k in range(n):
-            key = (name, (idx[0] + k, *idx[1:]))
+            key = element_after(first, k)
             if key not in d:
-                raise ASRuntimeError(f"TCP_SEND: {name}[{idx[0] + k}] is not defined")
+                raise ASRuntimeError(f"TCP_SEND: {key[0]}[{key[1][0]}] is not defined")
             parts.append(check_string(d[key]))
         task = fr.task
         set_ret(fr, float(tcp.send(as_int("TCP_SEND socket", sock(fr)), "".join(parts),
