@@ -8,7 +8,11 @@ from __future__ import annotations
 import signal
 import sys
 
+import pytest
+
 from support import ROOT
+
+pytestmark = pytest.mark.integration    # a real rclpy process
 
 CHILD = [sys.executable, str(ROOT / "tests/procs/stop_signals_child.py")]
 
