@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -127,7 +129,9 @@ class Sensor:
         self._thread.join()
 
 
-def make(**overrides):
+def make(behaviour: str = "ok", **overrides):
+    """Return (runner, mover, averager); ``behaviour`` is the FakeMover's, the rest are
+    ff_control parameters over the tests' own defaults."""
     # The PI runs in the waiting mode with the 2 mm clamp unless a test asks otherwise
     # (config/cell.yaml's default is auto: hand guiding streams with the admittance law).
     values = {"average_samples": 2, "cycle_period": 0.0, "status_timeout": 0.5,
@@ -137,6 +141,7 @@ def make(**overrides):
     config = params.validate(values)
     averager = SampleAverager()
     mover = FakeMover()
+    mover.behaviour = behaviour
     runner = GoalRunner(Kinematics(), config, averager, mover, joints=lambda: WORK.copy())
     return runner, mover, averager
 
@@ -158,6 +163,16 @@ class Running:
         self._thread.join(WAIT)
         assert not self._thread.is_alive(), "the goal did not end"
         return self.outcome
+
+
+@contextlib.contextmanager
+def pushed(runner: GoalRunner, averager: SampleAverager, force_x: float,
+           goal: Goal | None = None) -> Iterator[tuple[Sensor, Running]]:
+    """Run ``goal`` (default: position mode, zero set point) while a live :class:`Sensor`
+    feeds a steady push of ``force_x`` [N] along the base X; yield (sensor, run)."""
+    with Sensor(averager, runner) as sensor:
+        sensor.wrench[0] = force_x
+        yield sensor, Running(runner, POSITION if goal is None else goal)
 
 
 def wait_for(condition, timeout: float = WAIT) -> None:

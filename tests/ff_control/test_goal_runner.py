@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from runner_fakes import POSITION, FakeHandle, Running, Sensor, _values, make, wait_for
+from runner_fakes import POSITION, FakeHandle, Running, Sensor, _values, make, pushed, wait_for
 
 from ff_control import params
 from ff_control.goal_runner import Goal, Status
@@ -17,9 +17,7 @@ from ff_control.mover import MoveResult
 
 def test_cancel_ends_cancelled_and_holds():
     runner, mover, averager = make()
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 10.0) as (_, run):
         wait_for(lambda: len(run.handle.feedback) >= 3)
         run.handle.cancel = True
         outcome = run.result()
@@ -37,14 +35,18 @@ def test_duration_ends_without_a_hold():
     assert "hold" not in mover.kinds()
 
 
-def test_no_sample_ends_sensor_stale():
+@pytest.mark.parametrize("lost, reason, words", [
+    ("sampling", Reason.SENSOR_STALE, "no wrench sample"),
+    ("connected", Reason.CONTROLLER_LOST, "controller lost"),   # a disconnected status
+])
+def test_no_sample_or_a_lost_link_after_the_start_ends_the_goal_and_holds(lost, reason, words):
     runner, mover, averager = make()
     with Sensor(averager, runner) as sensor:
         run = Running(runner, POSITION)
         wait_for(lambda: len(run.handle.feedback) >= 2)
-        sensor.sampling = False
+        setattr(sensor, lost, False)
         outcome = run.result()
-    assert outcome.reason == Reason.SENSOR_STALE and "no wrench sample" in outcome.message
+    assert outcome.reason == reason and words in outcome.message, outcome.message
     assert mover.kinds()[-1] == "hold"
 
 
@@ -55,17 +57,6 @@ def test_samples_that_arrive_but_are_old_by_their_stamp_end_sensor_stale():
         outcome = Running(runner, POSITION).result()
     assert outcome.reason == Reason.SENSOR_STALE, outcome.message
     assert "move" not in mover.kinds()
-
-
-def test_disconnected_status_after_the_start_ends_controller_lost():
-    runner, mover, averager = make()
-    with Sensor(averager, runner) as sensor:
-        run = Running(runner, POSITION)
-        wait_for(lambda: len(run.handle.feedback) >= 2)
-        sensor.connected = False
-        outcome = run.result()
-    assert outcome.reason == Reason.CONTROLLER_LOST and "controller lost" in outcome.message
-    assert mover.kinds()[-1] == "hold"
 
 
 def test_a_status_stamped_before_the_start_never_ends_the_goal():
@@ -108,29 +99,23 @@ def test_wrench_limits_hold_at_the_sample(axis, reason):
 def test_an_increment_beyond_the_step_limit_ends_joint_limit():
     runner, mover, averager = make(clamp_steps=False, kp_force=[1e-3] * 3,
                                    step_limit_linear=1e-3)
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        outcome = Running(runner, POSITION).result()
+    with pushed(runner, averager, 20.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == Reason.JOINT_LIMIT and "step limit" in outcome.message
     assert mover.kinds() == ["hold"]
 
 
 def test_a_refused_move_while_connected_ends_move_failed():
-    runner, mover, averager = make()
-    mover.behaviour = "refuse"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        outcome = Running(runner, POSITION).result()
+    runner, mover, averager = make(behaviour="refuse")
+    with pushed(runner, averager, 10.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == Reason.MOVE_FAILED and "JT1 out of limits" in outcome.message
     assert mover.kinds() == ["move", "hold"]
 
 
 def test_a_refused_move_with_the_link_going_down_ends_controller_lost():
-    runner, mover, averager = make()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = make(behaviour="pending")
+    with pushed(runner, averager, 10.0) as (sensor, run):
         wait_for(lambda: mover.calls)
         sensor.statuses = False             # the bridge's status lags its abort of the move
         runner.on_status(Status(False, time.time_ns(), "controller lost: test"))
@@ -142,29 +127,23 @@ def test_a_refused_move_with_the_link_going_down_ends_controller_lost():
 def test_move_server_missing_ends_move_failed():
     runner, mover, averager = make()
     mover.ready = False
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        outcome = Running(runner, POSITION).result()
+    with pushed(runner, averager, 10.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == Reason.MOVE_FAILED and "not available" in outcome.message
 
 
 def test_a_bug_in_the_goal_path_ends_internal_error_and_holds():
-    runner, mover, averager = make()
-    mover.behaviour = "raise"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        outcome = Running(runner, POSITION).result()
+    runner, mover, averager = make(behaviour="raise")
+    with pushed(runner, averager, 10.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == Reason.INTERNAL_ERROR and "mover broke" in outcome.message
     assert mover.kinds() == ["hold"]
     assert not runner.running
 
 
 def test_hold_again_when_a_move_completes_after_the_abort():
-    runner, mover, averager = make()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = make(behaviour="pending")
+    with pushed(runner, averager, 10.0) as (_, run):
         wait_for(lambda: mover.calls)
         run.handle.cancel = True
         wait_for(lambda: "hold" in mover.kinds())
@@ -204,9 +183,7 @@ def test_a_second_goal_is_refused_while_one_runs():
 
 def test_staged_settings_take_effect_at_the_top_of_the_next_cycle():
     runner, mover, averager = make(kp_force=[5e-5] * 3)
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 10.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 3)
         runner.stage(params.validate({**_values(runner.config), "kp_force": [1e-4] * 3}))
         count = len(mover.calls)
@@ -220,11 +197,8 @@ def test_staged_settings_take_effect_at_the_top_of_the_next_cycle():
 
 
 def test_without_waiting_for_completion_increments_never_stack():
-    runner, mover, averager = make(wait_for_completion=False)
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 10.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = make(behaviour="pending", wait_for_completion=False)
+    with pushed(runner, averager, 10.0) as (_, run):
         wait_for(lambda: len(run.handle.feedback) >= 10)
         assert len(mover.calls) == 1
         mover.complete(mover.calls[0])
@@ -236,9 +210,8 @@ def test_without_waiting_for_completion_increments_never_stack():
 
 def test_controller_side_loop_starts_streams_and_stops():
     runner, mover, averager = make(loop_location="controller")
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 3.0
-        run = Running(runner, Goal(MODE_POSITION, setpoint_force=(1.0, 0.0, 0.0)))
+    goal = Goal(MODE_POSITION, setpoint_force=(1.0, 0.0, 0.0))
+    with pushed(runner, averager, 3.0, goal) as (_, run):
         wait_for(lambda: len(run.handle.feedback) >= 2)
         np.testing.assert_allclose(runner.streamed_setpoint(), [1.0, 0, 0, 0, 0, 0])
         run.handle.cancel = True

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from runner_fakes import POSITION, WORK, Running, Sensor, make, wait_for
+from runner_fakes import POSITION, WORK, Running, Sensor, make, pushed, wait_for
 
 from ff_control.goal_runner import Goal
 from ff_control.guiding import step_for_speed
@@ -20,12 +20,22 @@ def streaming(**overrides):
     return make(loop_mode="streaming", **overrides)
 
 
+def one_move_at_a_time_then_cancel(mover, run) -> None:
+    """While the first move is pending no second one goes out (0.1 s: many samples); once
+    it completes the next one does; then the goal is cancelled and ends CANCELLED."""
+    wait_for(lambda: mover.calls)
+    time.sleep(0.1)
+    assert len(mover.calls) == 1
+    mover.complete(mover.calls[0])
+    wait_for(lambda: len(mover.calls) >= 2)
+    run.handle.cancel = True
+    mover.complete(mover.calls[1])
+    assert run.result().reason == Reason.CANCELLED
+
+
 def test_streaming_keeps_queue_depth_in_flight_never_more_and_holds_twice_on_cancel():
-    runner, mover, averager = streaming()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = streaming(behaviour="pending")
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 2)
         time.sleep(0.1)                          # many samples, no room: nothing more
         assert len(mover.calls) == 2 and len(mover.pending()) == 2
@@ -46,27 +56,14 @@ def test_streaming_keeps_queue_depth_in_flight_never_more_and_holds_twice_on_can
 
 
 def test_streaming_with_a_queue_of_one_never_stacks():
-    runner, mover, averager = streaming(queue_depth=1)
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
-        wait_for(lambda: mover.calls)
-        time.sleep(0.1)
-        assert len(mover.calls) == 1
-        mover.complete(mover.calls[0])
-        wait_for(lambda: len(mover.calls) >= 2)
-        run.handle.cancel = True
-        mover.complete(mover.calls[1])
-        assert run.result().reason == Reason.CANCELLED
+    runner, mover, averager = streaming(behaviour="pending", queue_depth=1)
+    with pushed(runner, averager, 20.0) as (_, run):
+        one_move_at_a_time_then_cancel(mover, run)
 
 
 def test_streaming_a_busy_reply_drops_that_increment_and_goes_on():
-    runner, mover, averager = streaming()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = streaming(behaviour="pending")
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 2)
         mover.calls[1].done(MoveResult(False, 4, "busy: the controller's queue is full"))
         wait_for(lambda: len(mover.calls) >= 3)
@@ -86,11 +83,8 @@ def test_streaming_a_busy_reply_drops_that_increment_and_goes_on():
 ])
 def test_streaming_a_failed_increment_ends_the_goal_holds_and_sends_nothing_more(
         answer, reason, words):
-    runner, mover, averager = streaming()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = streaming(behaviour="pending")
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 2)
         if answer == "error":
             mover.calls[0].done(error="server gone")
@@ -103,39 +97,22 @@ def test_streaming_a_failed_increment_ends_the_goal_holds_and_sends_nothing_more
     assert mover.moves_after_first_hold() == 0 and mover.kinds()[-1] == "hold"
 
 
-def test_streaming_the_link_going_down_ends_controller_lost():
-    runner, mover, averager = streaming()
-    mover.behaviour = "pending"
+@pytest.mark.parametrize("lost, reason", [("connected", Reason.CONTROLLER_LOST),
+                                          ("sampling", Reason.SENSOR_STALE)])
+def test_streaming_the_link_or_the_samples_going_away_ends_the_goal_and_holds(lost, reason):
+    runner, mover, averager = streaming(behaviour="pending")
     mover.hold_ends_pending = True
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 20.0) as (sensor, run):
         wait_for(lambda: len(mover.calls) >= 2)
-        sensor.connected = False
+        setattr(sensor, lost, False)      # the bridge's status says lost / no more samples
         outcome = run.result()
-    assert outcome.reason == Reason.CONTROLLER_LOST, outcome.message
-    assert mover.moves_after_first_hold() == 0
-
-
-def test_streaming_no_sample_ends_sensor_stale_and_holds():
-    runner, mover, averager = streaming()
-    mover.hold_ends_pending = True
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
-        wait_for(lambda: len(mover.calls) >= 2)
-        sensor.sampling = False
-        outcome = run.result()
-    assert outcome.reason == Reason.SENSOR_STALE, outcome.message
+    assert outcome.reason == reason, outcome.message
     assert mover.kinds()[-1] == "hold" and mover.moves_after_first_hold() == 0
 
 
 def test_streaming_a_force_beyond_the_limit_holds_at_the_sample_and_sends_nothing_more():
     runner, mover, averager = streaming()
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 20.0) as (sensor, run):
         wait_for(lambda: len(mover.calls) >= 5)
         sensor.wrench[0] = 250.0
         outcome = run.result()
@@ -148,9 +125,8 @@ def test_streaming_checks_each_increment_against_the_joints_after_the_queue():
     only fits the current joints, not the joints after the first one: refused."""
     joints = WORK.copy()
     joints[4] = math.radians(143.2)
-    runner, mover, averager = streaming(ki_moment=[0.0] * 4)
+    runner, mover, averager = streaming(behaviour="pending", ki_moment=[0.0] * 4)
     runner.joints = lambda: joints.copy()
-    mover.behaviour = "pending"
     with Sensor(averager, runner) as sensor:
         sensor.reduced[4] = 2.0
         run = Running(runner, Goal(MODE_ORIENTATION))
@@ -161,11 +137,9 @@ def test_streaming_checks_each_increment_against_the_joints_after_the_queue():
 
 
 def test_streaming_an_increment_that_never_completes_ends_move_failed():
-    runner, mover, averager = streaming(move_timeout=0.1)
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        outcome = Running(runner, POSITION).result()
+    runner, mover, averager = streaming(behaviour="pending", move_timeout=0.1)
+    with pushed(runner, averager, 20.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == Reason.MOVE_FAILED and "not completed" in outcome.message
     assert mover.moves_after_first_hold() == 0
 
@@ -175,18 +149,16 @@ def test_streaming_an_increment_that_never_completes_ends_move_failed():
 def test_streaming_a_missing_server_or_a_bug_ends_the_goal_and_holds(ready, behaviour, reason):
     runner, mover, averager = streaming()
     mover.ready, mover.behaviour = ready, behaviour
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        outcome = Running(runner, POSITION).result()
+    with pushed(runner, averager, 20.0) as (_, run):
+        outcome = run.result()
     assert outcome.reason == reason, outcome.message
     assert mover.kinds() == ["hold"]
 
 
 def test_streaming_duration_ends_without_a_hold_and_stop_holds():
     runner, mover, averager = streaming()
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        outcome = Running(runner, Goal(MODE_POSITION, duration=0.2)).result()
+    with pushed(runner, averager, 20.0, Goal(MODE_POSITION, duration=0.2)) as (_, run):
+        outcome = run.result()
         assert outcome.reason == Reason.DURATION and "hold" not in mover.kinds()
         run = Running(runner, POSITION)
         wait_for(lambda: len(run.handle.feedback) >= 2)
@@ -198,12 +170,9 @@ def test_streaming_duration_ends_without_a_hold_and_stop_holds():
 @pytest.mark.parametrize("mode", ["waiting", "streaming"])
 def test_letting_go_holds_once_drops_the_queue_and_the_goal_goes_on(mode):
     """Issue 16: increments in flight carried the flange on after the hand let go."""
-    runner, mover, averager = make(loop_mode=mode)
-    mover.behaviour = "pending"
+    runner, mover, averager = make(behaviour="pending", loop_mode=mode)
     mover.hold_ends_pending = True
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 20.0) as (sensor, run):
         wait_for(lambda: len(mover.calls) >= (2 if mode == "streaming" else 1))
         sent = len(mover.calls)
         sensor.wrench[0] = 0.1                      # let go
@@ -221,9 +190,7 @@ def test_letting_go_holds_once_drops_the_queue_and_the_goal_goes_on(mode):
 
 def test_a_steady_push_never_triggers_a_release_hold():
     runner, mover, averager = streaming()
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 30)
         run.handle.cancel = True
         run.result()
@@ -245,11 +212,8 @@ def test_at_rest_no_increment_is_ever_sent():
 
 def test_an_increment_that_reaches_the_bridge_after_the_release_hold_is_held_again():
     """The hold (a service) can overtake a Move goal sent just before it (an action)."""
-    runner, mover, averager = streaming()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = streaming(behaviour="pending")
+    with pushed(runner, averager, 20.0) as (sensor, run):
         wait_for(lambda: len(mover.calls) >= 2)
         mover.calls[0].accepted()                   # at the bridge; calls[1] still on its way
         sensor.wrench[0] = 0.1                      # let go
@@ -266,11 +230,8 @@ def test_an_increment_that_reaches_the_bridge_after_the_release_hold_is_held_aga
 
 
 def test_waiting_a_busy_reply_is_dropped_not_a_failure():
-    runner, mover, averager = make()
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = make(behaviour="pending")
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: mover.calls)
         mover.calls[0].done(MoveResult(False, 4, "busy: dropped, not executed"))
         wait_for(lambda: len(mover.calls) >= 2)
@@ -297,11 +258,8 @@ def test_streaming_never_acts_on_old_samples():
 
 
 def test_auto_streams_a_hand_guiding_goal_in_admittance_steps():
-    runner, mover, averager = make(loop_mode="auto", max_step_linear=0.01)
-    mover.behaviour = "pending"
-    with Sensor(averager, runner) as sensor:
-        sensor.wrench[0] = 20.0
-        run = Running(runner, POSITION)
+    runner, mover, averager = make(behaviour="pending", loop_mode="auto", max_step_linear=0.01)
+    with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 2)     # the second goes out before the first ends
         assert len(mover.pending()) == 2
         run.handle.cancel = True
@@ -318,19 +276,11 @@ def test_auto_streams_a_hand_guiding_goal_in_admittance_steps():
 
 
 def test_auto_waits_for_each_move_where_a_set_point_is_regulated():
-    runner, mover, averager = make(loop_mode="auto")
-    mover.behaviour = "pending"
+    runner, mover, averager = make(behaviour="pending", loop_mode="auto")
     contact = Goal(MODE_POSITION, setpoint_force=(0.0, 0.0, -10.0))
     with Sensor(averager, runner):
         run = Running(runner, contact)
-        wait_for(lambda: mover.calls)
-        time.sleep(0.1)                        # many samples: still the one move
-        assert len(mover.calls) == 1
-        mover.complete(mover.calls[0])
-        wait_for(lambda: len(mover.calls) >= 2)
-        run.handle.cancel = True
-        mover.complete(mover.calls[1])
-        assert run.result().reason == Reason.CANCELLED
+        one_move_at_a_time_then_cancel(mover, run)
     first = [e[2] for e in mover.events if e[0] == "move"][0]
     # the PI's low gain: kp x error per cycle, 1.5 mm down for the 10 N asked
     np.testing.assert_allclose(first[:3], [0.0, 0.0, -1.5e-4 * 10.0], atol=WIRE_LENGTH / 2)
