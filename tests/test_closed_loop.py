@@ -130,9 +130,7 @@ def test_a_hand_guiding(cell, at_work):
 def test_b_contact_with_table(cell, at_work):
     op = at_work
     tip_z = sim_pose(cell, time.monotonic())[2] - 0.15    # tool tip 0.15 m below the flange
-    assert op.set_parameters("sim_cell", {"table_height": float(tip_z - TABLE_GAP)})[0]\
-        .successful
-    try:
+    with op.table(tip_z - TABLE_GAP):
         t0 = time.monotonic()
         run = op.start_goal(POSITION, force=(0.0, 0.0, -10.0))
         try:
@@ -152,8 +150,6 @@ def test_b_contact_with_table(cell, at_work):
             assert t_settled - t0 < 5.0, f"settled after {t_settled - t0:.2f} s"
         finally:
             stop(op, run)
-    finally:
-        op.set_parameters("sim_cell", {"table_height": math.nan})
 
 
 def test_c_orientation_mode(cell, at_work):

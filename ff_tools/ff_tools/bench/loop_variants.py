@@ -84,14 +84,11 @@ def scenario_b(cell, op):
     op.move_joints(WORK_JOINTS)
     _, poses = cell.states(20, time.monotonic() - 1.0)
     tip_z = poses[-1, 2] - 0.15
-    op.set_parameters("sim_cell", {"table_height": float(tip_z - 0.005)})
-    try:
+    with op.table(tip_z - 0.005):
         t0 = time.monotonic()
         run = op.start_goal(0, force=(0.0, 0.0, -10.0))
         time.sleep(10.0)
         ran = _end(op, run, "b")
-    finally:
-        op.set_parameters("sim_cell", {"table_height": math.nan})
     if not ran:
         return None
     op.wrench_base.wait_until(t0 + 10.0)
