@@ -14,8 +14,8 @@ kawasaki_bridge:
     reconnect_max: 5.0                # [s] longest back-off
     move_timeout: 10.0                # [s] default Move goal timeout
     state_publish_rate: 100.0         # [Hz] /joint_states, /flange_pose, /kawasaki/status
-    accel_percent: 30                 # Com 5 Vec1 (= ff_control stream_accel 3 m/s^2: hand guiding)
-    decel_percent: 30                 # Com 5 Vec2 (= accel: a blended stream keeps its speed)
+    accel_percent: 25                 # Com 5 Vec1 (= ff_control stream_accel 2.5 m/s^2: hand guiding)
+    decel_percent: 25                 # Com 5 Vec2 (= accel: a blended stream keeps its speed)
     speed_percent: 100                # Com 5 Vec3
     mech_speed_mm_s: 1000             # Com 5 Vec4, mechanical speed [mm/s]
     reach: 1.0                        # [m] targets beyond this distance from the J1/J2 origin are refused
@@ -77,7 +77,7 @@ ff_control:
     average_samples: 10               # moving window of wrench samples (after the last move)
     admittance: 0.0055                # [m/s per N] streamed: flange speed per newton beyond the deadband
     guide_speed_max: 0.2              # [m/s] streamed: fastest flange speed asked for (<= 0.25)
-    stream_accel: 3.0                 # [m/s^2] = kawasaki_bridge Com 5: 1 m/s x 100 % / 0.1 s x 30 %
+    stream_accel: 2.5                 # [m/s^2] = kawasaki_bridge Com 5: 1 m/s x 100 % / 0.1 s x 25 %
     blend_accuracy: 0.001             # [m] ffcell.as ACCURACY 1
     kp_force: [0.00015, 0.00015, 0.00015]   # [m/N] per cycle (table 5 kN/m: 0.75 per cycle)
     ki_force: [0.000001, 0.000001, 0.000001] # [m/N] per cycle, times the window sum
@@ -90,9 +90,9 @@ ff_control:
     deadband_force: 0.5               # [N]
     deadband_moment: 0.02             # [N·m]
     clamp_steps: true                 # false (seed-style): unclamped, step_limit_* aborts
-    max_step_linear: 0.01             # [m] per increment (streamed steps ~6 mm at 20 N)
+    max_step_linear: 0.015            # [m] per increment (streamed steps 11.5 mm at 20 N)
     max_step_angular: 0.008726646259971648  # [rad] per cycle (0.5°)
-    step_limit_linear: 0.02           # [m] an increment beyond this aborts the goal
+    step_limit_linear: 0.03           # [m] an increment beyond this aborts the goal
     step_limit_angular: 0.08726646259971647  # [rad] (5°)
     force_limit: 200.0                # [N] |F| beyond: abort and hold
     moment_limit: 20.0                # [N·m]

@@ -81,7 +81,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("guide_speed_max", "float", 0.2, "[m/s] streamed position mode: the largest flange "
        "speed asked for (the step clamp max_step_linear may cap it lower)", 0.001, 0.25,
        live=True),
-    _p("stream_accel", "float", 3.0, "[m/s^2] the controller's linear acceleration of a "
+    _p("stream_accel", "float", 2.5, "[m/s^2] the controller's linear acceleration of a "
        "relative move: must equal the bridge's Com 5 (accel % x min(mech speed, 8 m/s) x "
        "speed % / 0.1 s; ff_control.guiding.linear_accel)", 0.01, 80.0),
     _p("blend_accuracy", "float", 0.001, "[m] the controller's blend radius (ffcell.as "
@@ -110,11 +110,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        0.0, 5.0, live=True),
     _p("clamp_steps", "bool", True, "clamp each increment to max_step_*; off (seed-style, "
        "logged) still aborts beyond step_limit_*", live=True),
-    _p("max_step_linear", "float", 0.01, "[m] per cycle and axis (streamed: the admittance "
-       "law's steps, ~6 mm at 20 N; waiting: kp x error)", 1e-5, 0.01, live=True),
+    _p("max_step_linear", "float", 0.015, "[m] per increment and axis (streamed: the "
+       "admittance law's steps, 11.5 mm at 20 N; waiting: kp x error)", 1e-5, 0.02,
+       live=True),
     _p("max_step_angular", "float", math.radians(0.5), "[rad] per cycle and joint",
        1e-5, math.radians(2.0), live=True),
-    _p("step_limit_linear", "float", 0.02, "[m] an increment beyond this aborts the goal",
+    _p("step_limit_linear", "float", 0.03, "[m] an increment beyond this aborts the goal",
        1e-4, 0.05),
     _p("step_limit_angular", "float", math.radians(5.0), "[rad] an increment beyond this "
        "aborts the goal", 1e-4, math.radians(10.0)),

@@ -130,15 +130,16 @@ def law(**overrides) -> AdmittanceLaw:
 
 
 def test_a_20_n_push_asks_for_admittance_times_the_force_beyond_the_deadband():
-    guide = law(admittance=0.0055, accel=3.0)      # config/cell.yaml's
+    guide = law(admittance=0.0055, accel=2.5)      # config/cell.yaml's
     velocity = guide.speed(np.array([20.0, 0.0, 0.0]))
     np.testing.assert_allclose(velocity, [0.0055 * 19.5, 0.0, 0.0])
     step = guide.step(np.array([20.0, 0.0, 0.0]))
     assert step[0] > 0.0 and step[1] == step[2] == 0.0
-    assert stream_speed(step[0], 3.0, ACCURACY) == pytest.approx(0.0055 * 19.5)
-    # its stream leaves the PC ~80 ms between blend points to queue the next step (what
+    assert stream_speed(step[0], 2.5, ACCURACY) == pytest.approx(0.0055 * 19.5)
+    # its stream leaves the PC ~100 ms between blend points to queue the next step (what
     # d71_conservative needs to recover from a stop: state + PC + scan + command latency)
-    assert 0.075 < guide.period(np.array([20.0, 0.0, 0.0])) < 0.09
+    assert 0.095 < guide.period(np.array([20.0, 0.0, 0.0])) < 0.115
+    assert step[0] < 0.015                           # inside config/cell.yaml's clamp
 
 
 def test_the_step_follows_the_push_direction_and_the_speed_is_capped():

@@ -67,7 +67,7 @@ def test_unclamped_step_beyond_step_limit_ends(kin):
     settings = LoopSettings(clamp_steps=False, kp_force=(1e-3,) * 3)
     loop = ForceFeedbackLoop(kin, settings, MODE_POSITION)
     with pytest.raises(LoopEnded) as ended:
-        loop.step(obs(force=(25.0, 0, 0)))     # 25 mm > step_limit_linear 20 mm
+        loop.step(obs(force=(35.0, 0, 0)))     # 35 mm > step_limit_linear 30 mm
     assert ended.value.reason == Reason.JOINT_LIMIT and "step limit" in ended.value.message
 
 
@@ -199,7 +199,7 @@ def test_let_go_judges_the_axes_that_move(kin):
 
 
 def test_the_admittance_law_steps_for_the_stream_speed_and_the_clamp_keeps_its_direction(kin):
-    settings = LoopSettings(max_step_linear=0.01)
+    settings = LoopSettings(max_step_linear=0.015)
     loop = ForceFeedbackLoop(kin, settings, MODE_POSITION, law=LAW_ADMITTANCE)
     inc = loop.step(obs(force=(20.0, 0, 0)))
     speed = settings.admittance * (20.0 - settings.deadband_force)

@@ -19,7 +19,7 @@ def test_cell_yaml_block_is_valid_and_declared():
     config = validate(block)
     assert set(block) == set(SPECS), set(SPECS) ^ set(block)
     assert config.force_limit == 200.0 and config.moment_limit == 20.0
-    assert config.max_step_linear == pytest.approx(0.01)
+    assert config.max_step_linear == pytest.approx(0.015)
     assert config.max_step_angular == pytest.approx(math.radians(0.5))
 
 

@@ -297,7 +297,8 @@ def test_streaming_never_acts_on_old_samples():
 
 
 def test_auto_streams_a_hand_guiding_goal_in_admittance_steps():
-    runner, mover, averager = make(loop_mode="auto", max_step_linear=0.01)
+    runner, mover, averager = make(loop_mode="auto", max_step_linear=0.015,
+                                   step_limit_linear=0.03)
     mover.behaviour = "pending"
     with Sensor(averager, runner) as sensor:
         sensor.wrench[0] = 20.0
