@@ -178,13 +178,10 @@ def step_contact(client) -> str:
     if axis[2] > -0.5:
         raise StepFailed(f"tool axis {_round(axis)} does not point down; no table contact")
     tip_z = position[2] + SIM_TOOL_TIP * axis[2]
-    client.set_parameters("sim_cell", {"table_height": tip_z - 0.005})
-    try:
+    with client.table(tip_z - 0.005):
         handle = client.start_feedback(make_goal("position", {"fz": -CONTACT_FORCE}, 10.0))
         _status, result = client.result(handle, 60.0)
         pressed = _mean_force(client, 0.5)
-    finally:
-        client.set_parameters("sim_cell", {"table_height": float("nan")})
     if result.reason != result.REASON_DURATION:
         raise StepFailed(f"goal ended early ({result.reason}): {result.message}")
     if abs(pressed[2] - CONTACT_FORCE) > 2.0:

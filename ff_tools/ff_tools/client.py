@@ -13,6 +13,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -396,6 +397,20 @@ class CellClient:
             return results
         finally:
             self.node.destroy_client(client)
+
+    @contextlib.contextmanager
+    def table(self, height: float) -> Iterator[None]:
+        """A table in the simulated cell, its surface at ``height`` [m] (base z), while the
+        ``with`` block runs; gone again (table_height NaN) when it ends, also on an error.
+
+        Raises:
+            CellClientError: sim_cell refused the height (or did not answer).
+        """
+        self.set_parameters("sim_cell", {"table_height": float(height)}, check=True)
+        try:
+            yield
+        finally:
+            self.set_parameters("sim_cell", {"table_height": math.nan})
 
 
     def get_parameters(self, node: str, names: list[str], timeout: float = 10.0

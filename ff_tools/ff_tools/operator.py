@@ -172,22 +172,6 @@ class Operator(CellClient):
     def release(self) -> None:
         self.apply()
 
-    @contextlib.contextmanager
-    def table(self, height: float):
-        """A table in the simulated cell, its surface at ``height`` [m] (base z), while the
-        ``with`` block runs; gone again (table_height NaN) when it ends, also on an error.
-
-        Raises:
-            CellClientError: sim_cell refused the height.
-        """
-        result = self.set_parameters("sim_cell", {"table_height": float(height)})[0]
-        if not result.successful:
-            raise CellClientError(f"table_height {height}: {result.reason}")
-        try:
-            yield
-        finally:
-            self.set_parameters("sim_cell", {"table_height": math.nan})
-
     def move_joints(self, joints, timeout: float = 20.0) -> None:
         """Move the robot to absolute joints [rad] through the bridge (Move kind 2).
 

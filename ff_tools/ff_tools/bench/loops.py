@@ -143,15 +143,12 @@ def contact(cell, op) -> dict:
     op.move_joints(WORK_JOINTS)
     _, poses = cell.states(20, time.monotonic() - 1.0)
     tip_z = poses[-1, 2] - 0.15
-    op.set_parameters("sim_cell", {"table_height": float(tip_z - 0.005)})
-    try:
+    with op.table(tip_z - 0.005):
         t0 = time.monotonic()
         run = op.start_goal(0, force=(0.0, 0.0, -10.0))
         time.sleep(CONTACT_S)
         ended = _end_goal(op, run)
         t_end = time.monotonic()
-    finally:
-        op.set_parameters("sim_cell", {"table_height": math.nan})
     op.wrench_base.wait_until(t0 + CONTACT_S)
     t, w = op.wrench_base.window(t0, t0 + CONTACT_S)
     order = np.argsort(t, kind="stable")     # stamps at the source: delivery may reorder
