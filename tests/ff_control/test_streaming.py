@@ -258,7 +258,8 @@ def test_streaming_never_acts_on_old_samples():
 
 
 def test_auto_streams_a_hand_guiding_goal_in_admittance_steps():
-    runner, mover, averager = make(behaviour="pending", loop_mode="auto", max_step_linear=0.01)
+    runner, mover, averager = make(behaviour="pending", loop_mode="auto",
+                                   max_step_linear=0.015, step_limit_linear=0.03)
     with pushed(runner, averager, 20.0) as (_, run):
         wait_for(lambda: len(mover.calls) >= 2)     # the second goes out before the first ends
         assert len(mover.pending()) == 2
