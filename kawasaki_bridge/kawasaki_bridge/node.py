@@ -53,6 +53,12 @@ FEEDBACK_PERIOD = 0.1  # [s] Move feedback while waiting
 #: streaming relative moves). A further Move goal ends at once with reply code 4 (busy).
 QUEUE_DEPTH = 2
 RELATIVE_KINDS = (p.Com.MOVE_JOINTS_REL, p.Com.MOVE_FLANGE_REL)
+#: [s] a finished Move goal's result is kept this long. Every client asks for the result as
+#: soon as its goal is accepted (ff_control, ff_tools.client), so it is answered at the goal's
+#: end. Each kept goal is listed in every /kawasaki/move/_action/status message (one per
+#: goal state change): at 10-50 increments/s, rclpy's default 900 s (or 30 s) made that
+#: thousands of GoalStatus entries that every action client decodes several times per goal.
+RESULT_TIMEOUT = 3.0
 
 
 @dataclass
@@ -61,6 +67,18 @@ class _InFlight:
 
     handle: CommandHandle
     joints_after: tuple[float, ...] | None
+
+
+@dataclass
+class _Sent:
+    """What the acceptance of a Move goal did: ``entry`` None when nothing went out."""
+
+    started: float                  # [s] monotonic, the goal's acceptance
+    entry: _InFlight | None
+    holds: int
+    message: str
+    code: int
+    joints: tuple | None
 SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 STOP_LIMIT = 12.0  # [s] the clean-up after a stop signal takes at most this long
 
@@ -97,6 +115,7 @@ class BridgeNode(Node):
         self._holds = 0  # holds sent; a move running across a hold never completes
         self._flight: list[_InFlight] = []  # motion commands on the controller, in order
         self._flight_lock = threading.Lock()  # check + send of a move are one step
+        self._sent: dict[bytes, _Sent] = {}   # accepted goals whose execution has not begun
         self._last_pub = 0.0
         self._last_status_connected: bool | None = None
 
@@ -109,10 +128,8 @@ class BridgeNode(Node):
         self._move_server = ActionServer(
             self, Move, "/kawasaki/move", execute_callback=self._execute_move,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-            callback_group=serve,
-            # Results are fetched at once by the control loop; keeping every finished
-            # increment for rclpy's default 900 s grows the node's memory in long runs.
-            result_timeout=30)
+            handle_accepted_callback=self._on_accepted,
+            callback_group=serve, result_timeout=RESULT_TIMEOUT)
         self.create_service(Trigger, "/kawasaki/hold", self._on_hold, callback_group=serve)
         self.create_service(ControllerLoop, "/kawasaki/controller_loop",
                             self._on_controller_loop, callback_group=serve)
@@ -251,6 +268,33 @@ class BridgeNode(Node):
     def _on_goal(self, goal_request) -> GoalResponse:
         return GoalResponse.REJECT if self._closing else GoalResponse.ACCEPT
 
+    def _on_accepted(self, goal_handle) -> None:
+        """Send the move now, on the thread that took the goal, then schedule its execution.
+
+        rclpy runs the execute callback as a new executor task, which starts only at the
+        executor's next wake-up (a guard condition, a wait-set rebuild and a hand-over to a
+        pool thread later): the packet does not wait for that. The execute callback then
+        only follows the command to its end.
+        """
+        with self._running_cv:
+            self._running += 1      # stop_io waits for this goal from here on
+        try:
+            sent = self._send(goal_handle.request)
+            with self._goals_lock:
+                self._sent[_goal_key(goal_handle)] = sent
+        finally:
+            with self._running_cv:
+                self._running -= 1
+                self._running_cv.notify_all()
+        goal_handle.execute()
+
+    def _send(self, goal) -> _Sent:
+        started_ns = time.monotonic_ns()
+        sent = _Sent(started_ns * 1e-9, *self._send_move(goal))
+        if self._trace is not None:
+            self._trace.goal_sent(started_ns, int(goal.kind))
+        return sent
+
     def _on_cancel(self, goal_handle) -> CancelResponse:
         # Wake the goal's execute loop now: it sends the hold (Com 9) and ends the goal.
         with self._goals_lock:
@@ -328,11 +372,14 @@ class BridgeNode(Node):
 
     def _run_move(self, goal_handle) -> Move.Result:
         goal = goal_handle.request
-        started = time.monotonic()
         kind = int(goal.kind)
-        if self._trace is not None:
-            self._trace.goal_started(kind)
-        entry, holds, message, code, joints = self._send_move(goal)
+        key = _goal_key(goal_handle)
+        with self._goals_lock:
+            sent = self._sent.pop(key, None)
+        if sent is None:        # accepted elsewhere than _on_accepted (not in this node)
+            sent = self._send(goal)
+        started, entry, holds = sent.started, sent.entry, sent.holds
+        message, code, joints = sent.message, sent.code, sent.joints
         if entry is None:
             ok = code == Move.Result.REPLY_OK
             if not ok:
@@ -344,7 +391,6 @@ class BridgeNode(Node):
         target = handle.packet.values
         wake = threading.Event()
         handle.add_done_callback(lambda _h: wake.set())
-        key = _goal_key(goal_handle)
         with self._goals_lock:
             self._goals[key] = wake
         timeout = goal.timeout if goal.timeout > 0 else self.cfg["move_timeout"]
