@@ -1,6 +1,7 @@
-"""CellClient.push against a real recorder process: a push never waits for the subscribers'
-acknowledgement (Fast DDS sends it on its 3 s heartbeat: an Operator.apply of 3 pushes took
-9 s), and close() still delivers every push made before it."""
+"""CellClient.push against a real recorder process: after the first push (acknowledged, so
+both ends know each other) a push never waits for the subscribers' acknowledgement (Fast DDS
+sends it on its 3 s heartbeat: an Operator.apply of 3 pushes took 9 s), and close() still
+delivers every push made before it."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ def test_pushes_to_a_frozen_subscriber_return_and_close_delivers_them(processes,
     try:
         assert wait_until(lambda: client.push_pub.get_subscription_count() >= 1, 20.0), \
             recorder.output()
+        client.prime_push()       # the first push waits until both ends know each other
         recorder.proc.send_signal(signal.SIGSTOP)     # it acknowledges nothing now
         try:
             for i in range(1, 4):
@@ -43,4 +45,4 @@ def test_pushes_to_a_frozen_subscriber_return_and_close_delivers_them(processes,
     assert recorder.proc.wait(20) == 0, recorder.output()
     forces = [msg.wrench.force.x for _, msg, _ in BagReader(bag).decoded(
         ["/sim_cell/apply_wrench"])]
-    assert forces == [1.0, 2.0, 3.0], recorder.output()
+    assert forces == [0.0, 1.0, 2.0, 3.0], recorder.output()

@@ -204,6 +204,7 @@ class CellClient:
         self.cancel_client = self.node.create_client(CancelGoal, CANCEL_SERVICE)
         self.push_pub = self.node.create_publisher(WrenchStamped, "/sim_cell/apply_wrench", 10)
         self._pushes_unacked = False
+        self._push_delivered = False       # a push of this client was acknowledged once
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
@@ -364,6 +365,24 @@ class CellClient:
         # which comes on the writer's next heartbeat (3 s): close() waits for it instead.
         self.push_pub.publish(msg)
         self._pushes_unacked = True
+        if not self._push_delivered:
+            # The first one only: the writer sees the match before the subscriber knows the
+            # writer, and data from a writer it does not know yet is dropped and re-sent on
+            # the next heartbeat (a bench push arrived after its own release). Once one push
+            # is acknowledged, both ends know each other.
+            if not self.push_pub.wait_for_all_acked(Duration(seconds=PUSH_MATCH_TIMEOUT)):
+                raise CellClientError("the first push on /sim_cell/apply_wrench was not "
+                                      "acknowledged by every subscriber within "
+                                      f"{PUSH_MATCH_TIMEOUT:.0f} s")
+            self._push_delivered = True
+            self._pushes_unacked = False
+
+    def prime_push(self) -> None:
+        """Publish a zero wrench (no push) and wait until every subscriber acknowledged it.
+
+        After it, pushes reach sim_cell at once: call it before timing pushes (the bench).
+        """
+        self.push()
 
     def set_parameters(self, node: str, values: dict[str, float | bool | str | list[float]],
                        timeout: float = 10.0, check: bool = True) -> list[SetParametersResult]:

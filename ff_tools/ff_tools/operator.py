@@ -160,6 +160,7 @@ class Operator(CellClient):
                             and self.joints.last() is not None, timeout))
         if not ok:
             raise RuntimeError("cell not ready: no action servers, status or wrench")
+        self.prime_push()       # a zero wrench: the first timed push is not delivered late
 
     # -- acting -----------------------------------------------------------------------------
 
