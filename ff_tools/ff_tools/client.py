@@ -50,6 +50,7 @@ SETPOINT_KEYS = {"fx": ("force", "x"), "fy": ("force", "y"), "fz": ("force", "z"
 MOMENT_KEYS = {"m3": 3, "m4": 4, "m5": 5, "m6": 6}
 
 
+SIM_NODE = "sim_cell"      # the node that takes /sim_cell/apply_wrench (sim_cell.node)
 PUSH_MATCH_TIMEOUT = 10.0  # [s] push() waits this long for a subscriber; close() for acks
 
 
@@ -355,11 +356,14 @@ class CellClient:
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = map(float, torque)
         # A message published before DDS has matched the publisher with sim_cell's
         # subscription is lost (volatile QoS), and a push lost is a test that waits in vain.
+        # A recorder's subscription alone does not do: sim_cell's must be in the graph and
+        # every subscription there matched.
         deadline = time.monotonic() + PUSH_MATCH_TIMEOUT
-        while self.push_pub.get_subscription_count() == 0:
+        while not self._push_matched():
             if time.monotonic() > deadline:
-                raise CellClientError("no subscriber on /sim_cell/apply_wrench after "
-                                      f"{PUSH_MATCH_TIMEOUT:.0f} s: is sim_cell running?")
+                raise CellClientError("no sim_cell subscriber matched on "
+                                      f"/sim_cell/apply_wrench after {PUSH_MATCH_TIMEOUT:.0f} "
+                                      "s: is sim_cell running?")
             time.sleep(0.02)
         # Reliable: delivered to sim_cell (and a recorder) without waiting here for the ack,
         # which comes on the writer's next heartbeat (3 s): close() waits for it instead.
@@ -376,6 +380,13 @@ class CellClient:
                                       f"{PUSH_MATCH_TIMEOUT:.0f} s")
             self._push_delivered = True
             self._pushes_unacked = False
+
+    def _push_matched(self) -> bool:
+        if self._push_delivered:
+            return self.push_pub.get_subscription_count() > 0
+        subs = self.node.get_subscriptions_info_by_topic("/sim_cell/apply_wrench")
+        return (any(info.node_name == SIM_NODE for info in subs)
+                and self.push_pub.get_subscription_count() >= len(subs))
 
     def prime_push(self) -> None:
         """Publish a zero wrench (no push) and wait until every subscriber acknowledged it.
