@@ -45,7 +45,7 @@ def _rows() -> list[Row]:
         ("admittance [mm/s per N]", "admittance", one("admittance")),
         ("peak 10 ms speed [mm/s]", "peak_speed", one("peak_speed")),
         ("ripple, std/mean [%]", "ripple", one("ripple")),
-        ("release travel [mm]", "release", one("release", 2)),
+        ("release travel [mm]", "release", one("release")),
         ("zero-increment packets, all pushes", "zero_packets", one("zero_packets")),
         ("motion packets per push (after the release)", None,
          lambda f: f"{_num(f['packets'], 3)} ({_num(f['packets_after_release'], 2)})"),
