@@ -34,6 +34,9 @@ ROOT = HERE.parent
 SIM_TOOL_TIP = 0.15  # [m] sim_cell's tool tip along the sensor's z axis (its default)
 PUSH_FORCE = 20.0  # [N] operator's push along +X in base_link
 PUSH_TORQUE = 1.5  # [N·m] operator's twist about base z
+# [s] the push: at the default admittance (5.5 mm/s per N, auto) 20 N moves the flange
+# ~107 mm/s, so 1 s is ~0.1 m; 3 s drove it into a singular configuration.
+PUSH_S = 1.0
 CONTACT_FORCE = 10.0  # [N] pressed down on the table
 # The simulated cell shares a small machine with everything else: a scheduling hiccup of a
 # few hundred ms must not end a goal as "sensor stale" (cell.yaml keeps 0.1 s for the robot).
@@ -127,11 +130,12 @@ def step_position(client) -> str:
     """Hand guiding: zero set point, the operator pushes +X, the robot must yield along +X."""
     from ff_tools.client import make_goal
 
+    client.prime_push()     # pushes reach sim_cell at once from here (no ack wait per push)
     start, _ = _flange(client)
     handle = client.start_feedback(make_goal("position"))
     time.sleep(1.0)
     client.push(force=(PUSH_FORCE, 0.0, 0.0))
-    time.sleep(3.0)
+    time.sleep(PUSH_S)
     client.push()
     time.sleep(2.0)
     pushed, _ = _flange(client)

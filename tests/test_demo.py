@@ -66,8 +66,9 @@ def test_demo_bag_is_read_by_rosbags_with_the_expected_topics_and_counts(demo_ru
     assert not missing, f"no messages on {sorted(missing)}; counts {counts}"
     assert stored == {t: n for t, n in counts.items() if n > 0}
     assert counts == summary["message_counts"]
-    # The demo's operator: push and release in two steps, one more release when stopping.
-    assert counts["/sim_cell/apply_wrench"] == 5
+    # The demo's operator: a zero wrench to prime the push channel, push and release in two
+    # steps, one more release when stopping.
+    assert counts["/sim_cell/apply_wrench"] == 6
     # Three goals: position, orientation, contact; each goes executing and then ends.
     assert counts["/force_feedback/_action/status"] >= 6
     # The state stream ran the whole time (100 Hz nominal; the machine may be loaded).
