@@ -36,6 +36,12 @@ INTERVAL_S = 0.01              # [s] speed intervals
 STOPPED_FRACTION = 0.1         # an interval below 10 % of the mean speed is "stopped"
 FORCE_MEAN_S = 0.05            # [s] force means for the contact metrics
 MOTION_COMS = (3, 8)           # relative motion packets (joints, flange)
+#: [s] The release's speed is taken over at least this long before the last state before
+#: it. Two states can come a fraction of a millisecond apart (the D71's state task woke
+#: late and caught up: seen 0.4 ms), and over that the 0.1 mm pose resolution makes any
+#: speed from 0 to 250 mm/s (seen: 0 and 275 mm/s at ~110 mm/s, a release read 2.0 mm for
+#: 0.5 mm). Over 8 ms the resolution is +-12 mm/s.
+SPEED_BASE_S = 0.008
 
 
 def _series(t, values, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -148,20 +154,36 @@ def release_travel(t, position, t_release: float, t_end: float = math.inf) -> fl
     within a step): the D71 reports every 10-20 ms, and the last sample
     before the release lags it by up to a state period (at 107 mm/s: up to 1-2 mm that
     the flange travelled while the hand still pushed). Interpolating to the next sample
-    instead would count part of the braking after the release as before it.
+    instead would count part of the braking after the release as before it. The speed is
+    :func:`velocity_before` that sample (over at least :data:`SPEED_BASE_S`).
     """
     t, p = _series(t, position, "position")
     if not len(t) or t[0] > t_release:
         raise ValueError(f"no position sample at or before the release {t_release:.3f} s")
     i = int(np.searchsorted(t, t_release, side="right")) - 1
-    k = i - 1
-    ref = p[i]
-    if 0 <= k < i and t[i] > t[k]:
-        ref = p[i] + (p[i] - p[k]) / (t[i] - t[k]) * (t_release - t[i])
+    ref = p[i] + velocity_before(t, p, i) * (t_release - t[i])
     after = (t > t_release) & (t <= t_end)
     if not after.any():
         return 0.0
     return float(np.max(np.linalg.norm(p[after] - ref, axis=1)) * 1e3)
+
+
+def velocity_before(t, position, i: int) -> np.ndarray:
+    """The velocity [m/s] (one row of ``position`` per second) at sample ``i``: from the
+    latest earlier sample at least :data:`SPEED_BASE_S` before it (the first sample when
+    none is; zeros for the first sample itself).
+
+    The local speed (a blended stream's speed varies within a step), but never over a gap
+    so short that the pose resolution decides it.
+    """
+    t, p = _series(t, position, "position")
+    if not 0 <= i < len(t):
+        raise ValueError(f"sample {i} outside 0..{len(t) - 1}")
+    k = int(np.searchsorted(t, t[i] - SPEED_BASE_S, side="right")) - 1
+    k = max(min(k, i - 1), 0)
+    if k == i or t[i] <= t[k]:
+        return np.zeros(p.shape[1])
+    return (p[i] - p[k]) / (t[i] - t[k])
 
 
 def operator_events(text: str) -> list[tuple[float, tuple[float, ...]]]:

@@ -134,6 +134,24 @@ def test_release_travel_starts_at_the_position_at_the_release_not_at_the_last_st
         pytest.approx(2.3, abs=1e-3)
 
 
+def test_release_travel_takes_the_speed_over_more_than_two_states_a_moment_apart():
+    # 110 mm/s, states every 10 ms at 0.1 mm resolution; the D71's state task woke late
+    # and caught up: two states 0.4 ms apart, the last ones before the release (seen in
+    # bench_release, -14.0 and -13.6 ms). The arm stops dead 5 ms after the release: 0.55 mm.
+    speed, release, stop = 0.110, 2.0, 2.005
+    t = np.concatenate([np.arange(1.5, 1.975, 0.01), [1.9860, 1.9864],
+                        np.arange(2.0009, 2.1, 0.01)])
+    x = np.round(np.minimum(t, stop) * speed / 1e-4) * 1e-4
+    p = np.column_stack([x, 0 * x, 0 * x])
+    # over the 0.4 ms the pose resolution says 0 or 250 mm/s; the release read 2.0 mm
+    assert lm.release_travel(t, p, release) == pytest.approx(0.55, abs=0.15)
+    assert np.linalg.norm(lm.velocity_before(t, p, int(np.searchsorted(t, release)) - 1)) \
+        == pytest.approx(speed, abs=0.015)
+    assert np.all(lm.velocity_before(t, p, 0) == 0.0)
+    with pytest.raises(ValueError, match="outside"):
+        lm.velocity_before(t, p, len(t))
+
+
 def test_the_push_ends_when_the_zero_wrench_reaches_the_tool():
     text = "\n".join([
         "9.000 EV connect 127.0.0.1:5555",

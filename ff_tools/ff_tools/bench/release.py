@@ -18,8 +18,8 @@ cell's own records, each on the monotonic clock:
 - **stopped**: the first state packet after which the flange moves no more than the pose
   resolution.
 
-With the flange speed ``v`` at the push end (last state interval before it) and the
-profile's ``hold_decel`` ``a``, the release travel is bounded below by
+With the flange speed ``v`` at the push end (``loop_metrics.velocity_before`` the last
+state before it) and the profile's ``hold_decel`` ``a``, the release travel is bounded below by
 ``v * (taken - push end) + v**2 / (2 a)`` (the second term 0 for an instant brake): the
 flange goes on at ``v`` until the hold takes effect, then brakes.
 
@@ -111,7 +111,7 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     i = int(np.searchsorted(t, end, side="right")) - 1
     if i < 1:
         raise ValueError(f"no state packets before the push end {end:.3f}")
-    v = float(np.linalg.norm(p[i] - p[i - 1]) / (t[i] - t[i - 1]))
+    v = float(np.linalg.norm(lm.velocity_before(t, p, i)))
     marks = {"push_end": end}
     st, sf = np.asarray(sample_t, dtype=float), np.asarray(sample_force, dtype=float)
     order = np.argsort(st, kind="stable")
