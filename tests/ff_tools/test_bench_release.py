@@ -52,6 +52,44 @@ def test_the_time_line_of_a_braked_release_and_its_bound():
     assert row["release_mm"] == pytest.approx(travel * 1e3, abs=0.1)
     assert row["bound_mm"] == pytest.approx(travel * 1e3, abs=0.1)
     assert row["brake_bound_mm"] == pytest.approx(2.0, abs=0.03)
+    assert row["to_taken_mm"] == pytest.approx(1.6, abs=0.05)
+    assert row["v_taken_mm_s"] == pytest.approx(100.0, abs=0.6)
+    assert row["brake_taken_mm"] == pytest.approx(2.0, abs=0.03)
+
+
+def test_a_flange_speeding_up_after_the_push_end_brakes_from_its_speed_at_the_hold():
+    """The blend case: a queued step speeds the flange up from 100 to 120 mm/s between the
+    push end and the hold taken; the bound from the speed at the push end is no bound."""
+    accel = 20e-3 / (TAKEN - END)                 # 100 -> 120 mm/s over the 16 ms
+
+    def speeding(t: float) -> float:
+        if t <= END:
+            return V * (t - 9.0)
+        if t <= TAKEN:
+            return V * (END - 9.0) + V * (t - END) + accel * (t - END) ** 2 / 2
+        v1 = V + accel * (TAKEN - END)
+        tau = min(t - TAKEN, v1 / A)
+        return speeding(TAKEN) + v1 * tau - A * tau * tau / 2
+
+    text = wire_log().splitlines()
+    states = [line for line in text if " 000020 " not in line]
+    for k in range(200):
+        t = 9.0 + 0.01 * k + 0.003
+        states.append(f"{t:.6f} TX 000000 000020 000016 {round(speeding(t) * 1e4):06d} "
+                      "005500 003900 000000 018000 -18000")
+    text = "\n".join(sorted(states, key=lambda line: float(line.split()[0]))) + "\n"
+    row = release.timeline(text, [10.0035], [0.05], 9.6, 11.0, push_n=20.0, drop_n=15.8,
+                           deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004], callbacks=[(10.0035, 10.0037)])
+    assert row["v_mm_s"] == pytest.approx(100.0, abs=12.0)
+    # the speed over the last state interval before the hold: it lags a speeding flange
+    assert 105.0 <= row["v_taken_mm_s"] <= 122.0 and row["v_taken_mm_s"] > row["v_mm_s"]
+    assert row["to_taken_mm"] == pytest.approx(1.76, abs=0.1)     # 16 ms at 100..120
+    assert row["brake_taken_mm"] == pytest.approx(row["v_taken_mm_s"] ** 2 / (2 * A) * 1e-3)
+    travel = 1.76 + 0.12 ** 2 / (2 * A) * 1e3                      # 1.76 + 2.88 mm
+    assert row["release_mm"] == pytest.approx(travel, abs=0.15)
+    assert row["release_mm"] > row["bound_mm"] + 0.5               # v at the end: no bound
+    assert 0.0 < row["release_mm"] - (row["to_taken_mm"] + row["brake_taken_mm"]) < 0.6
 
 
 def test_the_let_go_sample_is_the_one_whose_callback_sent_the_hold():

@@ -54,7 +54,8 @@ PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("transit", "hold_sent", "com9"),          # service -> bridge -> D71 socket
          ("scan", "com9", "taken"),                 # the D71's PC task
          ("brake", "taken", "stopped"))             # hold_decel (0: instant)
-FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm") + tuple(
+FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
+           "v_taken_mm_s", "brake_taken_mm") + tuple(
     f"{p[0]}_ms" for p in PARTS)
 
 
@@ -152,6 +153,35 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     brake = v * v / (2.0 * hold_decel) if hold_decel > 0 else 0.0
     out["brake_bound_mm"] = brake * 1e3
     out["bound_mm"] = (v * taken + brake) * 1e3
+    out.update(_at_taken(t, p, end, marks["taken"], hold_decel))
+    return out
+
+
+def _at_taken(t: np.ndarray, p: np.ndarray, end: float, taken: float,
+              hold_decel: float) -> dict:
+    """Where the release travel goes: the flange's way from the push end to the hold taken
+    (carried on from the last state before each, as the release travel's start) and its
+    speed then, whose braking ``v_taken^2 / (2 a)`` follows.
+
+    A blended stream's speed varies within a step (a step speeds the flange up after its
+    blend point): a let-go then brakes from more than ``v`` at the push end, and the
+    ``bound_mm`` from that ``v`` is no bound (seen: 100 -> ~120 mm/s, 6.0 mm). The speed is
+    the one over the last state interval before the hold (``velocity_before``): on a flange
+    still speeding up it lags by up to an interval's gain.
+    """
+    out = {"to_taken_mm": math.nan, "v_taken_mm_s": math.nan, "brake_taken_mm": math.nan}
+    if math.isnan(taken) or not len(t) or taken > t[-1]:
+        return out
+    i = int(np.searchsorted(t, end, side="right")) - 1
+    ref = p[i] + lm.velocity_before(t, p, i) * (end - t[i])
+    j = int(np.searchsorted(t, taken, side="right")) - 1   # it brakes from taken on
+    velocity = lm.velocity_before(t, p, j)
+    at = p[j] + velocity * (taken - t[j])
+    v_taken = float(np.linalg.norm(velocity))
+    out["to_taken_mm"] = float(np.linalg.norm(at - ref)) * 1e3
+    out["v_taken_mm_s"] = v_taken * 1e3
+    out["brake_taken_mm"] = (v_taken * v_taken / (2.0 * hold_decel) * 1e3
+                             if hold_decel > 0 else 0.0)
     return out
 
 
@@ -262,7 +292,7 @@ def table(result: dict) -> str:
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS) + (
-        "push_end_to_taken_ms", "bound_mm")
+        "push_end_to_taken_ms", "bound_mm", "to_taken_mm", "v_taken_mm_s", "brake_taken_mm")
     lines = [head, "  " + " ".join(f"{c:>12s}" for c in cols)]
     for r in result["rows"]:
         if "error" in r:
@@ -270,6 +300,8 @@ def table(result: dict) -> str:
             continue
         lines.append("  " + " ".join(f"{r[c]:12.2f}" for c in cols))
     lines.append("  " + " ".join(f"{result['medians'][c]:12.2f}" for c in cols) + "  median")
-    lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel)")
+    lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel); to_taken: the "
+                 "way to the hold taken, v_taken: the speed then, brake_taken = v_taken^2 / "
+                 "(2 hold_decel)")
     lines.append(f"  logs: {result['logs']}")
     return "\n".join(lines)
