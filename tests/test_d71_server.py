@@ -392,8 +392,43 @@ def test_wire_log_records_every_packet(tmp_path):
     rx = [ln for ln in lines if " RX " in ln and " 000001 000003 " in ln]
     tx = [ln for ln in lines if " TX " in ln and "000022" in ln]
     assert rx and tx
+    # A state pair carries the time its joints were read (before its write): lines are in
+    # order but for a state line written after a line stamped later than it.
+    state = [" 000020 " in ln or " 000021 " in ln for ln in lines]
     stamps = [float(ln.split()[0]) for ln in lines]
-    assert stamps == sorted(stamps) and abs(stamps[-1] - time.monotonic()) < 5.0
+    others = [t for t, st in zip(stamps, state, strict=True) if not st]
+    states = [t for t, st in zip(stamps, state, strict=True) if st]
+    assert others == sorted(others) and states == sorted(states) and len(states) > 4
+    assert all(stamps[k] <= max(stamps[k + 1:]) for k in range(len(stamps) - 1) if state[k])
+    assert abs(stamps[-1] - time.monotonic()) < 5.0
+
+
+def test_a_state_line_carries_the_time_the_controller_read_the_joints(tmp_path):
+    log = tmp_path / "wire.log"
+    emu = D71Emulator(SimRobot(HOME), port=0, config=D71Config(wire_log=str(log)))
+    step = emu.controller.step
+    marked = []
+
+    def step_read_earlier(now):         # as if the joints had been read 0.25 s before
+        out = step(now)
+        if out.state_at is not None:
+            out.state_at -= 0.25
+            marked.append(out.state_at)
+        return out
+
+    emu.controller.step = step_read_earlier
+    emu.start()
+    try:
+        peer = Peer(emu.port)
+        peer.pump(0.2)
+        peer.close()
+        time.sleep(0.1)
+    finally:
+        emu.stop()
+    states = [float(ln.split()[0]) for ln in log.read_text().splitlines()
+              if " TX " in ln and " 000020 " in ln]
+    assert len(states) > 4
+    assert set(states) <= {float(f"{t:.6f}") for t in marked}
 
 
 def test_parameter_validation_names_value_and_limit():

@@ -70,10 +70,14 @@ class Output:
     Attributes:
         packets: packets (or raw bytes: fault garbage_state) for the current connection.
         close: non-empty: end the connection after sending ``packets``, for this reason.
+        state_at: the robot clock time [s] the state pair among ``packets`` was read at
+            (None: no state pair); the wire log stamps the pair with it, not with its write
+            after the send (which a busy emulator makes up to milliseconds later).
     """
 
     packets: list[p.Packet | bytes] = field(default_factory=list)
     close: str = ""
+    state_at: float | None = None
 
 
 class D71Controller:
@@ -305,7 +309,8 @@ class D71Controller:
                 self._next_state = now
             if now >= self._next_state:
                 self._next_state = max(self._next_state + 1.0 / self.config.state_rate, now)
-                out.packets += self.state_packets(session)
+                out.packets += self.state_packets(session, now)
+                out.state_at = now
         return out
 
     def next_deadline(self, now: float) -> float:
@@ -324,14 +329,16 @@ class D71Controller:
                        else self._loop_next)
         return min(due)
 
-    def state_packets(self, session: Session) -> list[p.Packet | bytes]:
-        """The state pair (Com 20, 21) as the state task sends it now (faults applied)."""
+    def state_packets(self, session: Session, at: float | None = None
+                      ) -> list[p.Packet | bytes]:
+        """The state pair (Com 20, 21) as the state task sends it (faults applied): the
+        joints at robot clock time ``at`` [s] (default: now)."""
         out: list[p.Packet | bytes] = []
         if self.faults.take("garbage_state"):
             out.append(b"garbage!" * 7 + b"\n" * 7)
         if self.faults["drop_state"]:
             return out
-        q = self.robot.joints()
+        q = self.robot.joints() if at is None else self.robot.joints_at(at)
         pose = self.robot.controller_xyzoat(q)
         bits = self.robot.status_bits()
         done = session.last_completed_id
@@ -349,7 +356,8 @@ class D71Controller:
                     silent)
         self.wire_log.write("EV", f"watchdog {silent:.3f}")
         self.disconnect(session)
-        out.packets += self.state_packets(session)  # as ffcell.as sends
+        out.packets += self.state_packets(session, now)  # as ffcell.as sends
+        out.state_at = now
         out.close = f"watchdog: nothing for {silent:.3f} s"
 
     def _robot_program(self, now: float) -> None:

@@ -307,8 +307,9 @@ class D71Emulator:
                 out = self.controller.step(now)
                 deadline = self.controller.next_deadline(now)
             if conn is not None:
-                for packet in out.packets:
-                    self._send(conn, packet)
+                for packet in out.packets:  # a state pair logged at the time it was read
+                    state = isinstance(packet, (p.PoseState, p.JointState))
+                    self._send(conn, packet, out.state_at if state else None)
                 if out.close:
                     self._close(conn, out.close)
             wait = min(TICK_MAX, max(1e-4, deadline - time.monotonic()))
@@ -316,7 +317,10 @@ class D71Emulator:
                 self._wake.clear()
 
     # --- sending ------------------------------------------------------------------------
-    def _send(self, conn: _Connection, packet: p.Packet | bytes) -> None:
+    def _send(self, conn: _Connection, packet: p.Packet | bytes,
+              at: float | None = None) -> None:
+        """Send one packet; its TX line carries ``at`` [s, monotonic] (default: when it is
+        written, after the send)."""
         if self.faults["freeze"] or self.faults["stall"] or conn.closed.is_set():
             return
         data = packet if isinstance(packet, bytes) else packet.pack()
@@ -329,7 +333,7 @@ class D71Emulator:
                 threading.Thread(target=self._close, args=(conn, f"send failed: {err}"),
                                  daemon=True).start()
                 return
-        self.wire_log.write("TX", data.decode("ascii", errors="replace"))
+        self.wire_log.write("TX", data.decode("ascii", errors="replace"), at=at)
 
     def _close(self, conn: _Connection, why: str) -> None:
         with self._lock:

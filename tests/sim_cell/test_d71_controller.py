@@ -87,6 +87,28 @@ def test_states_flow_at_the_state_rate_with_completed_id_zero():
     assert states[-1][1].status & p.Status.MOTOR_POWER
 
 
+def test_a_state_pair_is_the_arm_at_the_steps_time_even_when_read_later():
+    """The server stamps a state pair's wire log line with ``Output.state_at``: the joints
+    in it must be the arm's at that time, not at a later read of the clock (a busy
+    emulator: the step begins, then the thread waits for the GIL)."""
+    cell = Cell(state_rate=100.0)
+    cell.send(jrel(1, 60.0))
+    cell.run(0.1)                                   # moving by now
+    t = cell.clock.t
+    for _ in range(20):                             # to the next state pair
+        cell.clock.t = t + 0.005                    # the clock has gone on meanwhile
+        out = cell.ctrl.step(t)
+        states = [pk for pk in out.packets if isinstance(pk, p.JointState)]
+        if states:
+            break
+        assert out.state_at is None                 # no state pair, no time
+        t += DT
+    assert states and out.state_at == t
+    at_t, later = cell.robot.joints_at(t), cell.robot.joints_at(t + 0.005)
+    assert abs(later[0] - at_t[0]) > 1e-3          # the arm moves > 1 mrad in those 5 ms
+    np.testing.assert_allclose(np.array(states[0].values), at_t, atol=1e-4)
+
+
 def test_a_move_is_replied_when_taken_and_reported_complete_when_it_ends():
     cell = Cell()
     assert cell.send(jrel(1)) == [p.CommandReply(1, p.Reply.OK)]  # checked and taken
