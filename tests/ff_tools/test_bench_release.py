@@ -39,8 +39,10 @@ def test_the_time_line_of_a_braked_release_and_its_bound():
     row = release.timeline(wire_log(), samples_t, force, 9.6, 11.0, push_n=20.0, drop_n=8.15,
                            deadband_n=0.5, scan_period=0.016, hold_decel=A,
                            holds_sent=[9.7, 10.004], callbacks=[(10.0015, 10.003),
-                                                                (10.0035, 10.0049)])
+                                                                (10.0035, 10.0049)],
+                           bridge_holds=[9.701, 10.0065])
     assert row["t_push_end"] == END
+    assert row["service_ms"] == pytest.approx(2.5) and row["d71_read_ms"] == pytest.approx(1.5)
     assert row["sense_ms"] == pytest.approx(1.5)
     assert row["delivery_ms"] == pytest.approx(1.5)
     assert row["decide_ms"] == pytest.approx(1.0)
@@ -111,6 +113,18 @@ def test_without_a_fall_the_deadband_sample_is_the_let_go_and_missing_marks_are_
     assert math.isnan(row["delivery_ms"])
     assert math.isnan(row["decide_ms"]) and row["scan_ms"] == 0.0
     assert row["brake_bound_mm"] == 0.0
+
+
+def test_the_bridges_hold_log_is_read_on_the_monotonic_clock():
+    text = ("[INFO] [1797531869.479853707] [kawasaki_bridge]: hold sent: /kawasaki/hold\n"
+            "[INFO] [1797531870.000000000] [kawasaki_bridge]: hold sent: move cancelled\n"
+            "[INFO] [1797531871.5] [kawasaki_bridge]: hold sent: /kawasaki/hold\n")
+    offset = 1797531869_000000000 - 100_000_000_000          # 100 s monotonic at 69 s
+    assert release.bridge_hold_times(text, offset) == pytest.approx([100.479853707, 102.5])
+    row = release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0, push_n=20.0,
+                           drop_n=15.8, deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004])
+    assert math.isnan(row["service_ms"]) and math.isnan(row["d71_read_ms"])
 
 
 def test_a_window_without_a_push_end_is_refused():

@@ -47,6 +47,9 @@ POSE_RESOLUTION = 1e-4
 #: [s] a sample stamp converted to monotonic time twice (two clock offsets) matches within
 STAMP_MATCH = 5e-5
 _HOLD_LOG = re.compile(r"release hold sent at monotonic ([0-9.]+) s")
+#: The bridge's log line after it wrote a hold of /kawasaki/hold (its ROS stamp: system clock).
+_BRIDGE_HOLD_LOG = re.compile(r"\[INFO\] \[([0-9.]+)\] \[kawasaki_bridge\]: hold sent: "
+                              r"/kawasaki/hold")
 #: Parts of the time line, in order: (key, from, to).
 PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("delivery", "sample", "callback"),        # netft_node publish -> DDS -> ff_control
@@ -55,7 +58,7 @@ PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("scan", "com9", "taken"),                 # the D71's PC task
          ("brake", "taken", "stopped"))             # hold_decel (0: instant)
 FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
-           "v_taken_mm_s", "brake_taken_mm") + tuple(
+           "v_taken_mm_s", "brake_taken_mm", "service_ms", "d71_read_ms") + tuple(
     f"{p[0]}_ms" for p in PARTS)
 
 
@@ -67,6 +70,14 @@ def profile_timing(path: Path) -> dict:
 def hold_log_times(text: str) -> list[float]:
     """Monotonic times [s] of ff_control's release holds in its log."""
     return [float(m.group(1)) for m in _HOLD_LOG.finditer(text)]
+
+
+def bridge_hold_times(text: str, offset_ns: int) -> list[float]:
+    """Monotonic times [s] of the bridge's holds of /kawasaki/hold in its log: the log's
+    system-clock stamp less ``offset_ns`` (system minus monotonic), taken just after the
+    hold went into the socket (indicative: a thread preempted before the log call logs
+    late)."""
+    return [float(m.group(1)) - offset_ns * 1e-9 for m in _BRIDGE_HOLD_LOG.finditer(text)]
 
 
 def sample_callbacks(text: str) -> dict[int, float]:
@@ -81,7 +92,7 @@ def sample_callbacks(text: str) -> dict[int, float]:
 
 def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
              push_n: float, drop_n: float, deadband_n: float, scan_period: float,
-             hold_decel: float, holds_sent=(), callbacks=None) -> dict:
+             hold_decel: float, holds_sent=(), callbacks=None, bridge_holds=()) -> dict:
     """The release time line of the push whose end falls in (t0, t1].
 
     Args:
@@ -92,6 +103,9 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
             ``let_go_drop``); ``deadband_n``: ``deadband_force``.
         scan_period, hold_decel: the timing profile's [s], [m/s^2].
         holds_sent: ff_control's release hold times [s].
+        bridge_holds: the bridge's hold log times [s] (:func:`bridge_hold_times`): they split
+            "transit" into ``service_ms`` (ff_control's call -> the hold in the bridge's
+            socket) and ``d71_read_ms`` (-> the emulator's read of it: its own wake-up).
         callbacks: (sample stamp [s], ff_control's callback start [s]) pairs sorted by
             stamp, or None. With them the let-go sample is the one whose callback sent the
             hold (the last begun after the push end and before the hold); else the first of
@@ -139,6 +153,8 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     com9 = [tt for tt, com, _ in lm.parse_wire_packets(wire_text)
             if com == HOLD_COM and end - 0.05 < tt <= t1]
     marks["com9"] = com9[0] if com9 else math.nan
+    bridge = [b for b in bridge_holds if marks["hold_sent"] - 5e-4 < b <= t1]
+    marks["bridge"] = bridge[0] if bridge else math.nan
     wire = marks["com9"]
     marks["taken"] = (math.ceil(wire / scan_period - 1e-9) * scan_period
                       if scan_period > 0 and not math.isnan(wire) else wire)
@@ -148,6 +164,8 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
         out[f"{key}_ms"] = (marks[b] - marks[a]) * 1e3
     taken = marks["taken"] - end
     out["push_end_to_taken_ms"] = taken * 1e3
+    out["service_ms"] = (marks["bridge"] - marks["hold_sent"]) * 1e3
+    out["d71_read_ms"] = (marks["com9"] - marks["bridge"]) * 1e3
     out["v_mm_s"] = v * 1e3
     out["release_mm"] = lm.release_travel(t, p, end, t1)
     brake = v * v / (2.0 * hold_decel) if hold_decel > 0 else 0.0
@@ -251,6 +269,9 @@ def run(profile: str, pushes: int = 6, priority: str = "off") -> dict:
                        sample_callbacks(trace.read_text() if trace.exists() else "").items())
     wire = cell.wire_log.read_text(errors="replace")
     holds = hold_log_times((log_dir / "ff_control.log").read_text(errors="replace"))
+    bridge_log = log_dir / "kawasaki_bridge.log"
+    bridge_holds = bridge_hold_times(
+        bridge_log.read_text(errors="replace") if bridge_log.exists() else "", offset)
     drop = _let_go_drop()
     rows = []
     for ((t0, t1), _sign, ended), (st, sf) in zip(windows, samples, strict=True):
@@ -258,7 +279,7 @@ def run(profile: str, pushes: int = 6, priority: str = "off") -> dict:
             row = timeline(wire, st, sf, t0, t1, push_n=loops.PUSH_N, drop_n=drop,
                            deadband_n=_deadband(), scan_period=float(timing["scan_period"]),
                            hold_decel=float(timing["hold_decel"]), holds_sent=holds,
-                           callbacks=callbacks)
+                           callbacks=callbacks, bridge_holds=bridge_holds)
         except ValueError as err:
             row = {"error": str(err)}
         row["ended"] = ended
@@ -292,7 +313,8 @@ def table(result: dict) -> str:
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS) + (
-        "push_end_to_taken_ms", "bound_mm", "to_taken_mm", "v_taken_mm_s", "brake_taken_mm")
+        "service_ms", "d71_read_ms", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
+        "v_taken_mm_s", "brake_taken_mm")
     lines = [head, "  " + " ".join(f"{c:>12s}" for c in cols)]
     for r in result["rows"]:
         if "error" in r:
@@ -302,6 +324,7 @@ def table(result: dict) -> str:
     lines.append("  " + " ".join(f"{result['medians'][c]:12.2f}" for c in cols) + "  median")
     lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel); to_taken: the "
                  "way to the hold taken, v_taken: the speed then, brake_taken = v_taken^2 / "
-                 "(2 hold_decel)")
+                 "(2 hold_decel); transit = service (-> the bridge's hold log) + d71_read "
+                 "(-> the emulator's read)")
     lines.append(f"  logs: {result['logs']}")
     return "\n".join(lines)
