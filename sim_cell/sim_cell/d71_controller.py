@@ -151,11 +151,12 @@ class D71Controller:
         """True while a motion runs or waits, or the controller-side loop is on."""
         return self.queue.busy or self.loop.running
 
-    def hold(self) -> None:
-        """Com 9 (and every end of a connection): queue emptied, loop off, stop now."""
+    def hold(self, at: float | None = None) -> None:
+        """Com 9 (and every end of a connection): queue emptied, loop off, stop now (or as
+        of ``at`` [s], the PC scan that took it: SimRobot.hold)."""
         self.queue.hold()
         self._stop_loop()
-        self.robot.hold()
+        self.robot.hold(at)
 
     # --- receive task -------------------------------------------------------------------
     def receive(self, raw: p.RawPacket, now: float) -> list[p.Packet]:
@@ -175,8 +176,10 @@ class D71Controller:
                 return []
         return self._take(session, raw, now)
 
-    def _take(self, session: Session, raw: p.RawPacket, now: float) -> list[p.Packet]:
-        """The receive task takes ``raw`` at ``now`` [s]; return its reply (if any)."""
+    def _take(self, session: Session, raw: p.RawPacket, now: float,
+              scan: float | None = None) -> list[p.Packet]:
+        """The receive task takes ``raw`` at ``now`` [s] (its PC scan was due at ``scan``
+        [s], default now); return its reply (if any)."""
         try:
             if raw.com not in p.PACKET_TYPES or raw.com >= p.Com.POSE_STATE:
                 raise p.UnknownCommandError(f"unknown Com {raw.com}")
@@ -191,7 +194,7 @@ class D71Controller:
             return [_reply(raw.id, p.Reply.STALE)]
         if p.Com(raw.com) in p.MOTION_COMS:
             return self._accept(session, cmd, now)
-        return [_reply(raw.id, self._immediate(cmd, now))]
+        return [_reply(raw.id, self._immediate(cmd, now, scan))]
 
     def _accept(self, session: Session, cmd: p.Packet, now: float) -> list[p.Packet]:
         """Take a motion command for the robot program's check, or refuse it at once."""
@@ -241,10 +244,11 @@ class D71Controller:
         session.last_id = cmd_id
         return True
 
-    def _immediate(self, cmd: p.Packet, now: float) -> p.Reply:
-        """Commands the receive task applies at once (AS: global variables)."""
+    def _immediate(self, cmd: p.Packet, now: float, scan: float | None = None) -> p.Reply:
+        """Commands the receive task applies at once (AS: global variables); a hold as of
+        its ``scan`` [s]."""
         if isinstance(cmd, p.Hold):
-            self.hold()
+            self.hold(scan)
             return p.Reply.OK
         if isinstance(cmd, p.ControllerWrench):
             self.loop.set_wrench(cmd.values, now)
@@ -294,7 +298,10 @@ class D71Controller:
             self._watchdog(session, now, out)
             return out
         while self._inbox and self._inbox[0][0] <= now + 1e-9 and self.session is session:
-            out.packets += self._take(session, self._inbox.popleft()[1], now)
+            # Taken at its scan: a hold brakes from then, even when this thread comes late
+            # (a busy emulator: seen 9 ms at load 3, the flange at 129 mm/s meanwhile).
+            scan, raw = self._inbox.popleft()
+            out.packets += self._take(session, raw, now, scan)
         if self.inline_planning:
             out.packets += self._check_inline(now)
         try:

@@ -278,6 +278,9 @@ class SimRobot:
         self.true = FS06N(true or nominal)
         self._motion = Motion(q0.reshape(1, 6).copy(), None, clock())
         self._motion.done.set()
+        #: [s] when the motion last changed: a hold dated earlier is dated then (the motion
+        #: before that time is not kept).
+        self._changed_at = self._motion.t0
         self._settings = SpeedSettings()
         self._loop_bits = 0
         self._error_latched = False
@@ -384,6 +387,7 @@ class SimRobot:
             self._finish_locked(held=True)
             self._motion = Motion(q.reshape(1, 6).copy(), None, self._clock())
             self._motion.done.set()
+            self._changed_at = self._motion.t0
             self._lock.notify_all()
 
     # --- motion -------------------------------------------------------------------------
@@ -519,6 +523,7 @@ class SimRobot:
                 current = _Blend(current)
                 self._motion = current
             current.add(motion, now)
+            self._changed_at = now
             self._lock.notify_all()
             log.debug("blended a motion of %.3f s in at %+.4f s", motion.duration, at - now)
             return motion
@@ -539,20 +544,28 @@ class SimRobot:
         """Flange deceleration [m/s^2] of a hold; 0: the arm stands at once."""
         return self._hold_decel
 
-    def hold(self) -> None:
+    def hold(self, at: float | None = None) -> None:
         """Stop (BRAKE): a running move ends as held, and so does any move blended into it.
 
         With a hold deceleration (:meth:`set_hold_decel`) the arm brakes along its present
         direction of motion until it stands (:class:`_Stop`: v^2 / (2 a) of travel, reported
         moving meanwhile); with 0 it stands where it is at once.
+
+        Args:
+            at: the clock time [s] the controller took the hold (default: now). A hold the
+                emulator's thread came to late (its PC scan was due earlier) brakes from
+                then, as the controller it emulates would have; never from before the
+                motion's last change, nor from the future.
         """
         with self._lock:
             now = self._clock()
-            if now < self._motion.end and not self._motion.held:
-                stop = _Stop.of(self._motion, now, self._hold_decel, self._joint_decel(),
+            when = now if at is None else min(max(at, self._changed_at), now)
+            if when < self._motion.end and not self._motion.held:
+                stop = _Stop.of(self._motion, when, self._hold_decel, self._joint_decel(),
                                 self.nominal)
                 self._finish_locked(held=True)
                 self._motion = stop
+                self._changed_at = when
             self._lock.notify_all()
 
     def _joint_decel(self) -> np.ndarray:
@@ -608,6 +621,7 @@ class SimRobot:
             motion = Motion(waypoints[-1:].copy(), None, now)
             motion.done.set()
         self._motion = motion
+        self._changed_at = now
         self._lock.notify_all()
         log.debug("motion of %.3f s over %d waypoints", motion.duration, len(waypoints))
         return motion

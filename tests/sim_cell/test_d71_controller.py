@@ -196,6 +196,26 @@ def test_hold_drops_a_command_still_waiting_for_its_start():
     np.testing.assert_allclose(cell.robot.joints(), HOME, atol=1e-12)
 
 
+def test_a_hold_brakes_from_the_scan_that_took_it_when_the_controller_steps_late():
+    """A busy emulator's tick thread comes to the scan late: the hold still takes effect at
+    the scan (16 ms PC task), as on the controller (never earlier than the scan)."""
+    stops = []
+    for late in (0.0, 0.009):
+        cell = Cell(scan_period=0.016)
+        cell.robot.set_hold_decel(2.5)
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)                                 # moving
+        cell.send(p.Hold(2))                          # waits for the next scan
+        due = cell.ctrl._inbox[0][0]
+        assert due > cell.clock.t
+        cell.clock.t = due + late
+        cell.ctrl.step(cell.clock.t)
+        assert not cell.ctrl._inbox                   # taken
+        cell.run(1.0)
+        stops.append(cell.robot.joints())
+    np.testing.assert_allclose(stops[1], stops[0], atol=1e-9)
+
+
 def test_the_watchdog_ends_the_session_with_a_held_state_and_drops_the_queue():
     cell = Cell(command_latency=0.6)
     cell.run(0.2)

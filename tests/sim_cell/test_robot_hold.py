@@ -89,6 +89,31 @@ def test_a_hold_brakes_along_the_path_over_v2_over_2a(decel):
     assert np.linalg.norm(moved[1:]) < 0.02 * travel
 
 
+@pytest.mark.parametrize("decel", [0.0, 2.5])
+def test_a_hold_taken_late_brakes_from_the_time_it_was_taken(decel):
+    """The emulator's thread may come to a hold after the PC scan that took it (a busy
+    machine): the arm brakes from the scan, as the controller it emulates would have."""
+    on_time, clock_a = cruising(decel)
+    t_scan = clock_a.t
+    on_time.hold()
+    clock_a.t += 1.0
+    late, clock_b = cruising(decel)
+    clock_b.t += 0.009                              # the thread comes 9 ms late
+    late.hold(at=t_scan)
+    clock_b.t += 1.0
+    np.testing.assert_allclose(flange(late), flange(on_time), atol=1e-9)
+    # never from the future, nor from before the motion's last change
+    ahead, clock_c = cruising(decel)
+    ahead.hold(at=clock_c.t + 1.0)
+    clock_c.t += 2.0
+    np.testing.assert_allclose(flange(ahead), flange(on_time), atol=1e-9)
+    early, clock_d = cruising(decel)
+    start = early.nominal.forward(early.joints_at(clock_d.t - 0.5))[1]
+    early.hold(at=clock_d.t - 10.0)                 # before the move began: stands at its start
+    clock_d.t += 1.0
+    assert np.linalg.norm(flange(early) - start) < 1e-6
+
+
 def test_the_held_move_never_completes_and_a_second_hold_does_not_go_further():
     robot, clock = cruising(2.5)
     held, at = robot._motion, flange(robot)
