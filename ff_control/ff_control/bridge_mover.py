@@ -1,9 +1,11 @@
 """The goal runner's ``Mover`` over the bridge: /kawasaki/move, /kawasaki/hold, the loop.
 
 A Move goal is sent on the calling thread (the goal thread), and every response is handled
-on the executor's thread; ``LockedActionClient`` makes a request's registration and a
-response's handling one step each, so the two threads never see each other half-done
-(rclpy#1123, see ``action_client``). The increment does not wait for an executor wake-up.
+on the executor's thread. The Move action is spoken over its goal and result services alone
+(``action_client.GoalResultClient``): the bridge's status arrays and feedback are never
+converted. rclpy's ``Client.call_async`` registers a request's future under the lock its
+response handling takes, so the two threads never see each other half-done (the race of
+rclpy#1123). The increment does not wait for an executor wake-up.
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ import threading
 from functools import partial
 
 import numpy as np
+from action_msgs.msg import GoalStatus
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ff_control.action_client import LockedActionClient
+from ff_control.action_client import GoalResultClient
 from ff_control.loop import MODE_POSITION
 from ff_control.mover import MoveCall, MoveResult
 from ff_interfaces.action import Move
@@ -34,15 +37,14 @@ class InjectedFault(RuntimeError):
 class BridgeMover:
     """The runner's :class:`~ff_control.goal_runner.Mover` over the bridge's interfaces.
 
-    Move goals and holds go straight out from the calling thread (``LockedActionClient``
-    and rclpy's ``Client.call_async`` are locked); responses are handled on the executor's
-    thread.
+    Move goals and holds go straight out from the calling thread (rclpy's
+    ``Client.call_async`` is locked); responses are handled on the executor's thread.
     """
 
     def __init__(self, node: Node) -> None:
         self._node = node
         self._log = node.get_logger()
-        self._move = LockedActionClient(node, Move, "/kawasaki/move")
+        self._move = GoalResultClient(node, Move, "/kawasaki/move")
         self._hold = node.create_client(Trigger, "/kawasaki/hold")
         self._loop = node.create_client(ControllerLoop, "/kawasaki/controller_loop")
         self.responses = 0
@@ -60,10 +62,11 @@ class BridgeMover:
         goal.target = [float(v) for v in target]
         goal.timeout = float(timeout)
         call = MoveCall()
-        self._move.send_goal_async(goal).add_done_callback(partial(self._on_goal, call))
+        goal_id, future = self._move.send_goal_async(goal)
+        future.add_done_callback(partial(self._on_goal, call, goal_id))
         return call
 
-    def _on_goal(self, call: MoveCall, future) -> None:
+    def _on_goal(self, call: MoveCall, goal_id, future) -> None:
         self.responses += 1
         if self._fault_at and self.responses >= self._fault_at:
             raise InjectedFault(f"{FAULT_ENV}=move_response:{self._fault_at}: injected fault "
@@ -71,19 +74,23 @@ class BridgeMover:
         if future.exception() is not None:
             call.done(error=repr(future.exception()))
             return
-        handle = future.result()
-        if not handle.accepted:
+        if not future.result().accepted:
             call.done(error="the bridge rejected the move goal")
             return
         call.accepted()
-        handle.get_result_async().add_done_callback(partial(self._on_result, call))
+        self._move.get_result_async(goal_id).add_done_callback(partial(self._on_result, call))
 
     @staticmethod
     def _on_result(call: MoveCall, future) -> None:
         if future.exception() is not None:
             call.done(error=repr(future.exception()))
             return
-        r = future.result().result
+        response = future.result()
+        if response.status == GoalStatus.STATUS_UNKNOWN:
+            call.done(error="the bridge no longer knew the move goal (its result expired "
+                      "before it was asked for)")
+            return
+        r = response.result
         call.done(MoveResult(bool(r.success), int(r.reply_code), r.message))
 
     def hold(self, why: str) -> None:
