@@ -159,22 +159,32 @@ class D71Controller:
         self.robot.hold(at)
 
     # --- receive task -------------------------------------------------------------------
-    def receive(self, raw: p.RawPacket, now: float) -> list[p.Packet]:
-        """A packet arrived at ``now`` [s]; return the replies to send at once (none when
-        it waits for the next PC scan: then :meth:`step` answers it)."""
+    def receive(self, raw: p.RawPacket, now: float, arrival: float | None = None
+                ) -> list[p.Packet]:
+        """A packet was read at ``now`` [s]; return the replies to send at once (none when
+        it waits for the next PC scan: then :meth:`step` answers it).
+
+        ``arrival``: when it reached the controller's socket [s] (the kernel's stamp), if
+        known. The receive task's scan is counted from then, and a hold takes effect as of
+        that scan (at the arrival with no scan): the emulator's own late read (its thread
+        waiting for a core the PC's nodes share with it) is no controller's delay. Other
+        commands are taken when read, as before.
+        """
         session = self.session
         if session is None or not session.open:
             return []
         session.last_rx = now  # the watchdog counts whole packets, heartbeats included
         if raw.com == p.Com.HEARTBEAT:
             return []
+        came = now if arrival is None else min(arrival, now)
         scan = self.config.scan_period
         if scan > 0:
-            taken = math.ceil(now / scan - 1e-9) * scan  # the receive task's next scan
+            taken = math.ceil(came / scan - 1e-9) * scan  # the receive task's next scan
             if taken > now or self._inbox:
                 self._inbox.append((taken, raw))
                 return []
-        return self._take(session, raw, now)
+            return self._take(session, raw, now, taken)
+        return self._take(session, raw, now, came)
 
     def _take(self, session: Session, raw: p.RawPacket, now: float,
               scan: float | None = None) -> list[p.Packet]:

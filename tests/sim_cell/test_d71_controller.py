@@ -216,6 +216,38 @@ def test_a_hold_brakes_from_the_scan_that_took_it_when_the_controller_steps_late
     np.testing.assert_allclose(stops[1], stops[0], atol=1e-9)
 
 
+@pytest.mark.parametrize("scan, decel", [(0.0, 0.0), (0.016, 2.5)])
+def test_a_hold_read_late_takes_effect_from_its_arrival_at_the_socket(scan, decel):
+    """The emulator's receive thread reads a hold 9 ms after the kernel had it (a busy
+    machine): the controller's scan counts from the arrival, and the arm stops as if read
+    then (ideal: where it was at the arrival)."""
+    stops = []
+    for late in (0.0, 0.009):
+        cell = Cell(scan_period=scan)
+        cell.robot.set_hold_decel(decel)
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)                                 # moving
+        arrival = cell.clock.t
+        at_arrival = cell.robot.joints_at(arrival)
+        cell.clock.t += late                          # read late
+        cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=arrival)
+        if late and decel == 0.0:
+            np.testing.assert_allclose(cell.robot.joints(), at_arrival, atol=1e-12)
+        cell.run(1.0)
+        assert cell.completed_at(1) is None
+        stops.append(cell.robot.joints())
+    np.testing.assert_allclose(stops[1], stops[0], atol=1e-9)
+    # an "arrival" after the read is the read
+    cell = Cell(scan_period=scan)
+    cell.send(jrel(1, 60.0))
+    cell.run(0.2)
+    read = cell.robot.joints()
+    cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=cell.clock.t + 1.0)
+    cell.run(0.1 if scan else 0.0)
+    if not scan:
+        np.testing.assert_allclose(cell.robot.joints(), read, atol=1e-12)
+
+
 def test_the_watchdog_ends_the_session_with_a_held_state_and_drops_the_queue():
     cell = Cell(command_latency=0.6)
     cell.run(0.2)
