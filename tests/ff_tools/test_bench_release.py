@@ -127,6 +127,26 @@ def test_the_bridges_hold_log_is_read_on_the_monotonic_clock():
     assert math.isnan(row["service_ms"]) and math.isnan(row["d71_read_ms"])
 
 
+def test_with_the_kernels_arrival_the_hold_is_taken_at_the_scan_after_it():
+    """The emulator read the hold 1.5 ms after it reached its socket, past the scan at
+    10.016: it takes it as of that scan (sim_cell D71Controller.receive(arrival=))."""
+    text = wire_log().replace(
+        "10.008000 RX 000042 000009 000000 000000 000000 000000 000000 000000 000000",
+        "10.017000 RX 000042 000009 000000 000000 000000 000000 000000 000000 000000\n"
+        "10.017010 KA 10.015500 000042 000009 0")
+    row = release.timeline(text, [10.0035], [0.05], 9.6, 11.0, push_n=20.0, drop_n=15.8,
+                           deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004], callbacks=[(10.0035, 10.0037)])
+    assert row["t_arrival"] == pytest.approx(10.0155)
+    assert row["to_socket_ms"] == pytest.approx(11.5)
+    assert row["d71_read_ms"] == pytest.approx(1.5)
+    assert row["t_taken"] == pytest.approx(TAKEN)          # not the scan after the read
+    assert row["scan_ms"] == pytest.approx(-1.0)           # read after its scan had passed
+    assert math.isnan(release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0,
+                                       push_n=20.0, drop_n=15.8, deadband_n=0.5,
+                                       scan_period=0.016, hold_decel=A)["t_arrival"])
+
+
 def test_a_window_without_a_push_end_is_refused():
     with pytest.raises(ValueError, match="no push end"):
         release.timeline(wire_log(), np.zeros(0), np.zeros(0), 10.5, 11.0, push_n=20.0,

@@ -58,7 +58,8 @@ PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("scan", "com9", "taken"),                 # the D71's PC task
          ("brake", "taken", "stopped"))             # hold_decel (0: instant)
 FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
-           "v_taken_mm_s", "brake_taken_mm", "service_ms", "d71_read_ms") + tuple(
+           "v_taken_mm_s", "brake_taken_mm", "service_ms", "to_socket_ms", "d71_read_ms"
+           ) + tuple(
     f"{p[0]}_ms" for p in PARTS)
 
 
@@ -150,12 +151,12 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
             j = bisect.bisect_left(stamps, marks["sample"] - STAMP_MATCH)
             if j < len(stamps) and abs(stamps[j] - marks["sample"]) <= STAMP_MATCH:
                 marks["callback"] = callbacks[j][1]
-    com9 = [tt for tt, com, _ in lm.parse_wire_packets(wire_text)
-            if com == HOLD_COM and end - 0.05 < tt <= t1]
-    marks["com9"] = com9[0] if com9 else math.nan
+    marks["com9"], marks["arrival"] = _hold_at_d71(wire_text, end - 0.05, t1)
     bridge = [b for b in bridge_holds if marks["hold_sent"] - 5e-4 < b <= t1]
     marks["bridge"] = bridge[0] if bridge else math.nan
-    wire = marks["com9"]
+    # The emulator takes a hold at the scan after its arrival at the socket when it knows
+    # it (a KA line: SimRobot.hold(at=)), else after its own read.
+    wire = marks["com9"] if math.isnan(marks["arrival"]) else marks["arrival"]
     marks["taken"] = (math.ceil(wire / scan_period - 1e-9) * scan_period
                       if scan_period > 0 and not math.isnan(wire) else wire)
     marks["stopped"] = _stopped(t, p, i)
@@ -165,7 +166,9 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     taken = marks["taken"] - end
     out["push_end_to_taken_ms"] = taken * 1e3
     out["service_ms"] = (marks["bridge"] - marks["hold_sent"]) * 1e3
-    out["d71_read_ms"] = (marks["com9"] - marks["bridge"]) * 1e3
+    read_from = marks["bridge"] if math.isnan(marks["arrival"]) else marks["arrival"]
+    out["d71_read_ms"] = (marks["com9"] - read_from) * 1e3
+    out["to_socket_ms"] = (marks["arrival"] - marks["hold_sent"]) * 1e3
     out["v_mm_s"] = v * 1e3
     out["release_mm"] = lm.release_travel(t, p, end, t1)
     brake = v * v / (2.0 * hold_decel) if hold_decel > 0 else 0.0
@@ -201,6 +204,30 @@ def _at_taken(t: np.ndarray, p: np.ndarray, end: float, taken: float,
     out["brake_taken_mm"] = (v_taken * v_taken / (2.0 * hold_decel) * 1e3
                              if hold_decel > 0 else 0.0)
     return out
+
+
+def _hold_at_d71(text: str, t0: float, t1: float) -> tuple[float, float]:
+    """The first hold (Com 9) in (t0, t1] of the wire log: when the emulator read it, and
+    when it reached the socket (its ``KA`` line: ``<t> KA <arrival> <id> <com> <bytes
+    behind>``, the kernel's stamp; NaN without one)."""
+    read, ident = math.nan, None
+    lines = text.splitlines()
+    for k, line in enumerate(lines):
+        parts = line.split()
+        if len(parts) != 11 or parts[1] != "RX":
+            continue
+        try:
+            t, com = float(parts[0]), int(parts[3])
+        except ValueError:
+            continue
+        if com == HOLD_COM and t0 < t <= t1:
+            read, ident = t, parts[2]
+            for after in lines[k + 1:k + 4]:   # written right after its RX line
+                a = after.split()
+                if len(a) == 6 and a[1] == "KA" and a[3] == ident and int(a[4]) == HOLD_COM:
+                    return read, float(a[2])
+            break
+    return read, math.nan
 
 
 def _states(text: str, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -313,7 +340,8 @@ def table(result: dict) -> str:
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS) + (
-        "service_ms", "d71_read_ms", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
+        "service_ms", "to_socket_ms", "d71_read_ms", "push_end_to_taken_ms", "bound_mm",
+        "to_taken_mm",
         "v_taken_mm_s", "brake_taken_mm")
     lines = [head, "  " + " ".join(f"{c:>12s}" for c in cols)]
     for r in result["rows"]:
@@ -325,6 +353,7 @@ def table(result: dict) -> str:
     lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel); to_taken: the "
                  "way to the hold taken, v_taken: the speed then, brake_taken = v_taken^2 / "
                  "(2 hold_decel); transit = service (-> the bridge's hold log) + d71_read "
-                 "(-> the emulator's read)")
+                 "(-> the emulator's read); to_socket: -> the hold's arrival at the D71's "
+                 "socket (KA), d71_read then from it; the hold is taken at the scan after it")
     lines.append(f"  logs: {result['logs']}")
     return "\n".join(lines)
