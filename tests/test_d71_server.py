@@ -420,3 +420,56 @@ def test_a_long_path_is_checked_while_states_flow_and_heartbeats_are_read(peer, 
     assert run(peer, p.Hold(8)) == p.Reply.OK
     peer.pump(0.7)  # beyond the watchdog: the link stays up
     assert emulator.connected() and emulator.last_completed_id == 0
+
+
+def test_a_packet_is_logged_with_the_kernels_arrival_at_the_socket_not_its_read_time(tmp_path):
+    """The KA line after a packet's RX line is its segment's arrival as the kernel stamped
+    it (SO_TIMESTAMPNS): inside the peer's send, not when the receive task read it, which
+    here is held off 0.1 s by the stall fault (the bytes wait in the kernel)."""
+    log = tmp_path / "wire.log"
+    emu = D71Emulator(SimRobot(HOME), port=0, config=D71Config(wire_log=str(log)))
+    emu.start()
+    try:
+        peer = Peer(emu.port)
+        # As the bridge's client: no Nagle delay holding the packet in the peer's kernel.
+        peer.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        peer.pump(0.1)
+        emu.set_fault("stall", True)
+        time.sleep(0.05)                    # the receive task is in its stall wait now
+        packet = p.MoveJointsRelative(7, (0.01,) + (0.0,) * 5)
+        before = time.monotonic()
+        peer.send(packet.pack())
+        after = time.monotonic()
+        time.sleep(0.1)
+        released = time.monotonic()
+        emu.set_fault("stall", False)
+        # Nothing more sent until it is read: a later segment queued behind it may be
+        # merged into its own by the kernel, which then keeps the later stamp (below).
+        assert wait_until(lambda: " 000007 000003 " in log.read_text(), 5.0)
+        assert peer.reply(7) == 0
+        # Held off again with a heartbeat right behind the packet: the stamp may be the
+        # heartbeat's, and the KA line says so with the bytes queued behind the packet.
+        emu.set_fault("stall", True)
+        time.sleep(0.05)
+        peer.send(p.MoveJointsRelative(8, (0.01,) + (0.0,) * 5).pack())
+        peer.send(p.Heartbeat().pack())
+        emu.set_fault("stall", False)
+        assert peer.reply(8) == 0
+        peer.close()
+    finally:
+        emu.stop()
+    lines = [ln.split() for ln in log.read_text().splitlines()]
+
+    def ka_of(cmd_id: str) -> tuple[list[str], list[str]]:
+        at = next(i for i, ln in enumerate(lines) if ln[1] == "RX" and ln[2:4] == [cmd_id,
+                                                                                   "000003"])
+        return lines[at], lines[at + 1]
+
+    rx, ka = ka_of("000007")
+    assert ka[1] == "KA" and ka[3:5] == ["000007", "000003"] and ka[5] == "0"
+    arrival, read = float(ka[2]), float(rx[0])
+    # The clocks' offset is read again per packet: a few µs of slack, 1 ms allowed.
+    assert before - 1e-3 <= arrival <= after + 1e-3
+    assert read >= released > after
+    _, ka = ka_of("000008")
+    assert ka[1] == "KA" and int(ka[5]) >= p.PACKET_SIZE     # the heartbeat (and more)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -166,6 +167,10 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         self._run_lock = threading.Lock()
         self._last_call: MoveCall | None = None
         self._obs_newest_ns: int | None = None
+        # Traced only (bench): the newest sample's (stamp, monotonic ns handed in) and the
+        # goal thread's last wake-up (monotonic ns, timed out).
+        self._sample_in: tuple[int | None, int] = (None, 0)
+        self._woke: tuple[int, bool] = (0, False)
 
     # -- inputs, from any thread ------------------------------------------------------------
 
@@ -192,6 +197,8 @@ class GoalRunner(StreamingMoves, WaitingMoves):
     def on_sample(self, wrench_in_base: np.ndarray) -> None:
         """Check one sample against the wrench limits and for a let-go at once (not at the
         next cycle)."""
+        if self.trace is not None:
+            self._sample_in = (self.averager.last_stamp_ns, time.monotonic_ns())
         run = self._run
         if run is None or run.ended is not None:
             return

@@ -433,7 +433,7 @@ def main(args=None) -> int:
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
-    control = sensing = emergency = executor = spinner = None
+    control = sensing = emergency = executor = spinner = gc_trace = None
     code = 0
     try:
         try:
@@ -454,6 +454,7 @@ def main(args=None) -> int:
         # Everything built so far lives as long as the process: keep it out of the cyclic
         # collector, whose full passes over it are pauses in the 1 kHz sample path.
         gc.freeze()
+        gc_trace = trace.gc_from_env()      # None unless benchmarking (collector passes)
         received = signals.spin(spinner, SIGNAL_POLL)
         if received is not None:
             control.get_logger().info(f"{received}: stopping")
@@ -474,6 +475,8 @@ def main(args=None) -> int:
                 node.destroy_node()
         if emergency is not None:
             emergency.close()
+        if gc_trace is not None:
+            gc_trace.close()
         rclpy.try_shutdown()
     return code
 

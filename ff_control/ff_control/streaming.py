@@ -45,15 +45,24 @@ _RELEASE_LOCK = threading.Lock()
 class StreamingMoves:
     """Mixin of :class:`~ff_control.goal_runner.GoalRunner`: increments in flight."""
 
-    def _send(self, run: _Run, increment) -> MoveCall:
-        """Send one increment (never waiting); it joins the goal's increments in flight."""
+    def _send(self, run: _Run, increment, computed_ns: int = 0) -> MoveCall:
+        """Send one increment (never waiting); it joins the goal's increments in flight.
+
+        ``computed_ns``: when the increment was computed [monotonic ns] (the trace's).
+        """
         self.moves_sent += 1
-        self.log.debug(f"move #{self.moves_sent}: kind {increment.kind} "
-                       f"{np.round(increment.target, 6).tolist()}")
-        if self.trace is not None:
-            self.trace.increment_sent(self._obs_newest_ns or 0, increment.kind)
+        sent_ns = time.monotonic_ns()
         call = self.mover.send(increment.kind, increment.target,
                                float(self._config.move_timeout))
+        if self.trace is not None:      # after the send: the write is not in the cycle
+            stamp = self._obs_newest_ns or 0
+            seen, seen_ns = self._sample_in
+            woke, timed_out = self._woke
+            self.trace.increment_sent(stamp, increment.kind, sent_ns, (
+                seen_ns if seen == stamp else 0, woke, computed_ns, time.monotonic_ns(),
+                int(timed_out)))
+        self.log.debug(f"move #{self.moves_sent}: kind {increment.kind} "
+                       f"{np.round(increment.target, 6).tolist()}")
         call.sent_at = self.clock.monotonic()
         call.add_done_callback(run.wake.set)
         self._last_call = call
@@ -64,7 +73,8 @@ class StreamingMoves:
 
     def _wait_wake(self, run: _Run, timeout: float = POLL) -> None:
         """Wait for a sample, a move's end or the goal's end (at most ``timeout`` [s])."""
-        run.wake.wait(timeout)
+        woken = run.wake.wait(timeout)
+        self._woke = (time.monotonic_ns(), not woken)
         run.wake.clear()
         if run.ended is not None:
             run.wake.set()
@@ -188,6 +198,7 @@ class StreamingMoves:
                     increment = loop.step(obs)
                 except LoopEnded as ended:
                     return ended
+                computed_ns = time.monotonic_ns()
                 if not increment.is_zero:
                     if not self.mover.move_ready():
                         return LoopEnded(Reason.MOVE_FAILED,
@@ -200,7 +211,7 @@ class StreamingMoves:
                         if run.ended is not None:
                             return run.ended   # ended (and held) by the sample thread
                         if run.release_holds == holds:
-                            self._send(run, increment)
+                            self._send(run, increment, computed_ns)
                         else:
                             self.log.info("increment dropped: a release hold came while "
                                           "it was computed")

@@ -3,7 +3,16 @@
 Off by default. With the environment variable ``FF_CONTROL_TRACE`` set to a file path, the
 control node appends one line per increment it sends to /kawasaki/move::
 
-    <monotonic ns at send> <stamp ns of the newest wrench sample averaged> <kind>
+    <monotonic ns at send> <stamp ns of the newest wrench sample averaged> <kind> \
+        <sample in ns> <woke ns> <computed ns> <returned ns> <timed out>
+
+the last five (monotonic ns; 0 where not known) split the control decision into stages:
+the newest sample handed to the goal runner (:meth:`GoalRunner.on_sample`, after the
+average took it), the goal thread's wake-up that started the cycle, the increment computed
+(the loop's step: law, clamps, the joints check), the send called (the first column) and
+returned (``send_goal_async``), and whether that wake-up was a timeout (1: the cycle came
+due by time, 0: an event: a sample or a move's end). The line is written after the send
+returns, so writing it adds nothing to the traced cycle.
 
 The stamp is the /netft/wrench header stamp (system clock, set by netft_node when it read
 the record), so ``ff_tools.bench.latency`` can measure from the record's arrival at
@@ -22,6 +31,8 @@ gaps where the stamps have none) and the cost of each callback.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import threading
 import time
@@ -38,15 +49,20 @@ class IncrementTrace:
         self._lock = threading.Lock()
         self._file = open(path, "a", buffering=1, encoding="ascii")  # noqa: SIM115
 
-    def increment_sent(self, trigger_stamp_ns: int, kind: int) -> None:
-        """Record that an increment of ``kind`` (Move goal kind) is being sent now.
+    def increment_sent(self, trigger_stamp_ns: int, kind: int, sent_ns: int | None = None,
+                       stages: tuple[int, ...] = ()) -> None:
+        """Record that an increment of ``kind`` (Move goal kind) was sent.
 
         Args:
             trigger_stamp_ns: header stamp [ns, system clock] of the newest wrench sample in
                 the average the increment was computed from.
             kind: the Move goal kind (3 joints relative, 8 flange relative).
+            sent_ns: when the send was called [monotonic ns] (None: now).
+            stages: sample in, woke, computed, returned [monotonic ns], timed out (0/1).
         """
-        line = f"{time.monotonic_ns()} {trigger_stamp_ns} {kind}\n"
+        sent = time.monotonic_ns() if sent_ns is None else sent_ns
+        extra = "".join(f" {int(v)}" for v in stages)
+        line = f"{sent} {trigger_stamp_ns} {kind}{extra}\n"
         with self._lock:
             self._file.write(line)
 
@@ -80,3 +96,45 @@ def samples_from_env() -> SampleTrace | None:
     """Return the trace named by ``FF_CONTROL_SAMPLE_TRACE``, or None when it is unset."""
     path = os.environ.get(SAMPLE_ENV, "")
     return SampleTrace(path) if path else None
+
+
+GC_ENV = "FF_CONTROL_GC_TRACE"
+
+
+class GcTrace:
+    """Every pass of Python's cyclic collector, from ``gc.callbacks`` (any thread)::
+
+        <monotonic ns at the start> <duration ns> <generation> <objects collected>
+
+    A pass holds the GIL: every Python thread of the process (the sample callback, the goal
+    thread) waits for it, so a pass inside a cycle's stamps is a pause of that cycle.
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self._start = 0
+        self._file = open(path, "a", buffering=1 << 16, encoding="ascii")  # noqa: SIM115
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        now = time.monotonic_ns()
+        if phase == "start":
+            self._start = now
+            return
+        line = f"{self._start} {now - self._start} {info['generation']} {info['collected']}\n"
+        with self._lock:
+            if not self._file.closed:
+                self._file.write(line)
+
+    def close(self) -> None:
+        with contextlib.suppress(ValueError):
+            gc.callbacks.remove(self._on_gc)
+        with self._lock:
+            self._file.close()
+
+
+def gc_from_env() -> GcTrace | None:
+    """Return the collector trace named by ``FF_CONTROL_GC_TRACE``, or None when unset."""
+    path = os.environ.get(GC_ENV, "")
+    return GcTrace(path) if path else None

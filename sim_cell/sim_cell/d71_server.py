@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import fcntl
 import logging
 import select
 import socket
+import struct
+import termios
 import threading
 import time
 from dataclasses import replace
@@ -42,6 +45,38 @@ from sim_cell.wire_log import WireLog
 log = logging.getLogger(__name__)
 
 TICK_MAX = 0.01  # [s] the tick task looks at least this often
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; not in Python's socket module): recvmsg then
+#: carries the kernel's receive time of the newest segment read (CLOCK_REALTIME timespec).
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+
+
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def kernel_arrival(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The kernel's receive time [monotonic s] in a recvmsg's ancillary data (the
+    SCM_TIMESTAMPNS of the newest segment read), or None without one.
+
+    It is what a packet capture on the PC's loopback would show: the segment reaching the
+    D71's socket, independent of when this emulator's receive task woke to read it (on a
+    real cell the D71 is hardware of its own). The realtime stamp is moved onto the
+    monotonic clock of the wire log with the clocks' present offset.
+    """
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            offset_ns = time.time_ns() - time.monotonic_ns()
+            return (sec * 1_000_000_000 + nsec - offset_ns) * 1e-9
+    return None
+
+
+def _queued(sock: socket.socket) -> int:
+    """Bytes received by the kernel and not yet read (SIOCINQ; 0 if it cannot say)."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0" * 4))[0]
+    except OSError:
+        return 0
 
 
 class _Connection:
@@ -219,6 +254,8 @@ class D71Emulator:
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with contextlib.suppress(OSError):  # a kernel without it: no KA lines
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             sock.settimeout(1.0)
             self.connections += 1
             self.wire_log.write("EV", f"connect {addr[0]}:{addr[1]}")
@@ -240,9 +277,15 @@ class D71Emulator:
                 ready, _, _ = select.select([conn.sock], [], [], 0.1)
                 if not ready or self.faults["stall"]:
                     continue
-                data = conn.sock.recv(4096)
+                data, ancillary, _flags, _addr = conn.sock.recvmsg(4096, _ANCILLARY)
             except (OSError, ValueError):
                 break
+            # The kernel's stamp is of the newest segment read, and segments queued unread
+            # may have been merged into one, keeping the newer stamp (tcp_try_coalesce):
+            # it is a packet's own arrival only with no byte behind it, in this read or
+            # still queued; else an upper bound (the KA line says how many bytes).
+            arrival = kernel_arrival(ancillary)
+            queued = _queued(conn.sock) if arrival is not None else 0
             if not data:
                 self._close(conn, "client closed")
                 return
@@ -252,7 +295,7 @@ class D71Emulator:
                         continue
                     buf.append(data)
                     for raw in buf.packets():
-                        if not self._take(conn, raw):
+                        if not self._take(conn, raw, arrival, len(buf) + queued):
                             return  # ended meanwhile (watchdog): nothing more is taken
             except p.ProtocolError as err:
                 self.protocol_errors += 1
@@ -262,13 +305,24 @@ class D71Emulator:
                 return
         self._close(conn, "receive task ended")
 
-    def _take(self, conn: _Connection, raw: p.RawPacket) -> bool:
-        """Hand one packet to the controller and send its replies; False: conn ended."""
+    def _take(self, conn: _Connection, raw: p.RawPacket, arrival: float | None = None,
+              behind: int = 0) -> bool:
+        """Hand one packet to the controller and send its replies; False: conn ended.
+
+        ``arrival``: the kernel's receive time of the segment that completed the packet
+        [monotonic s] (None: not known); logged as a ``KA`` line after the RX line (which
+        keeps the time this task read it): ``<t> KA <arrival> <id> <com> <bytes behind>``,
+        ``behind`` being the bytes still queued in the socket after it (0: the stamp is
+        this packet's own; else it may be a later segment's, merged by the kernel).
+        """
         with self._lock:
             if conn.closed.is_set() or not conn.session.open:
                 return False
             self.received.append(raw)
-            self.wire_log.write("RX", raw.pack().decode("ascii"))
+            text = raw.pack().decode("ascii")
+            self.wire_log.write("RX", text)
+            if arrival is not None:
+                self.wire_log.write("KA", f"{arrival:.6f} {text[:13]} {behind}")
             replies = self.controller.receive(raw, time.monotonic())
         self._wake.set()
         self._plan_wake.set()

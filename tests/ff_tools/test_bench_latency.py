@@ -143,3 +143,91 @@ def test_ff_controls_cpu_is_split_into_executor_fast_dds_and_the_rest():
               "ff_control_threads_share_of_one_core": {"goal": groups, "idle": groups}}
     row = next(r for r in rows(result) if "executor thread" in r.figure)
     assert row.measured == pytest.approx(20.0) and "Fast DDS 7.5" in row.target
+
+
+def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp_path):
+    """ff_control's stage stamps (sample in, woke, computed, returned, timed out) split the
+    decision; a collector pass inside a cycle is counted, one outside is not."""
+    from ff_control.trace import IncrementTrace
+    from ff_tools.bench.latency import gc_pause_ns, read_stages, read_trace
+
+    cycles = [cycle(10**12 + i * 20 * MS, decide=3.0) for i in range(4)]
+    path = tmp_path / "inc.trace"
+    t = IncrementTrace(str(path))
+    for i, c in enumerate(cycles):
+        sent, stamp, kind = c["increment"]
+        callback = c["sample"][0]
+        t.increment_sent(stamp, kind, sent, (callback + MS // 10, callback + 2 * MS,
+                                             sent - MS // 2, sent + MS // 5, i % 2))
+    t.close()
+    increments = read_trace(path)
+    assert increments == [c["increment"] for c in cycles]
+    stages = read_stages(path)
+    # A 0.25 ms pass inside cycle 1's decision, one between cycles 2 and 3.
+    inside = cycles[1]["sample"][0] + MS
+    passes = [(inside, MS // 4, 0, 10), (cycles[2]["increment"][0] + 5 * MS, MS, 2, 0)]
+    parts = cycle_parts(increments, build(cycles)[1], OFFSET, *build(cycles)[2:], stages,
+                        passes)
+    np.testing.assert_allclose(parts["decision_sample"] * 1e3, 0.1)
+    np.testing.assert_allclose(parts["decision_wake"] * 1e3, 1.9)
+    np.testing.assert_allclose(parts["decision_compute"] * 1e3, 0.5)
+    np.testing.assert_allclose(parts["decision_send"] * 1e3, 0.5)
+    np.testing.assert_allclose(parts["send_call"] * 1e3, 0.2)
+    np.testing.assert_allclose(parts["decision_gc"] * 1e3, [0, 0.25, 0, 0])
+    np.testing.assert_allclose(parts["decision_sample"] + parts["decision_wake"]
+                               + parts["decision_compute"] + parts["decision_send"],
+                               parts["decision"])
+    summary = summarize(parts)
+    assert summary["timed_out_share"] == pytest.approx(0.5)
+    assert summary["gc_cycles_share"] == pytest.approx(0.25)
+    assert gc_pause_ns(passes, inside + MS // 8, inside + MS) == MS // 8
+    # Without stage columns (an older trace) the stages are nan, the rest still there.
+    plain = cycle_parts(increments, build(cycles)[1], OFFSET, *build(cycles)[2:])
+    assert np.isnan(plain["decision_wake"]).all() and np.isfinite(plain["decision"]).all()
+
+
+def test_the_headline_is_the_kernels_arrival_at_the_d71_socket_when_sim_cell_logs_it(tmp_path):
+    """sim_cell's KA lines (kernel arrival of each packet at the D71's socket) pair with
+    their motion RX lines; the headline then ends there, and the emulator's read (its own
+    wake-up) stays beside it as an upper bound."""
+    from ff_tools.bench.latency import read_motion_arrivals, read_motion_rx
+
+    cycles = [cycle(10**12 + i * 20 * MS) for i in range(200)]
+    cycles += [cycle(10**12 + (200 + i) * 20 * MS, bridge=9.0) for i in range(3)]
+    increments, rx, samples, netft, bridge = build(cycles)
+    # Each packet left the bridge's socket at 0.5 ms after acceptance and arrived 10 µs
+    # later; the emulator read it at rx (0.7 ms, or 9 ms in the three slow ones).
+    lines = ["1.000000 RX 000001 000000 000000 000000 000000 000000 000000 000000 000000"]
+    for c in cycles:
+        goal = c["bridge"][0]
+        at = (goal + int(0.51 * MS)) * 1e-9
+        lines += [f"{c['rx']:.6f} RX 000005 000008 000000 000001 000000 000000 000000 "
+                  "000000 000000", f"{c['rx']:.6f} KA {at:.6f} 000005 000008 0"]
+    lines.append(f"{c['rx'] + 1:.6f} RX 000006 000003 000000 000001 000000 000000 000000 "
+                 "000000 000000")                             # no KA line: nan
+    log = tmp_path / "wire.log"
+    log.write_text("\n".join(lines) + "\n")
+    arrivals, merged = read_motion_arrivals(log)
+    assert len(arrivals) == len(read_motion_rx(log)) == len(cycles) + 1 and merged == 0
+    assert math.isnan(arrivals[-1])
+    parts = cycle_parts(increments, rx, OFFSET, samples, netft, bridge, arrivals=arrivals[:-1])
+    np.testing.assert_allclose(parts["bridge_d71"] * 1e3, 0.51, atol=2e-3)
+    np.testing.assert_allclose(parts["loopback"] * 1e3, 0.01, atol=2e-3)
+    np.testing.assert_allclose(parts["d71"] + parts["arrival_read"], parts["total"])
+    summary = summarize(parts)
+    assert summary["headline"] == "d71_arrival"
+    # The slow cycles' time went to the emulator's read: not the headline's, whose slowest
+    # cycles the action hop (2 ms) leads.
+    assert summary["dominant"] == "action" and summary["d71_p99_ms"] < 5.0
+    result = {"cycles_requested": 203, "cycles_matched": 203, "p50_ms": 5.0,
+              "p99_ms": float(np.percentile(parts["total"], 99)) * 1e3,
+              "decide_p50_ms": 1.0, "decide_p99_ms": 1.0, "transit_p50_ms": 3.0,
+              "transit_p99_ms": 11.0, **summary}
+    table = rows(result)
+    headline = next(r for r in table if "p99 [ms]" in r.figure and "kernel arrival" in r.figure)
+    assert headline.ok is True and headline.measured == pytest.approx(summary["d71_p99_ms"])
+    read = next(r for r in table if "p99 [ms]" in r.figure and "read by the D71" in r.figure)
+    assert read.ok is None and read.measured > 8.0 and "not the headline" in read.target
+    # Without KA lines the emulator's read is the headline, as before.
+    assert summarize(cycle_parts(increments, rx, OFFSET, samples, netft, bridge))[
+        "headline"] == "emulator_read"

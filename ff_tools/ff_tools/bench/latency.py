@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import math
 import statistics
 import tempfile
 import time
@@ -52,25 +53,48 @@ from .common import Row, load_average
 
 TARGET_P99_MS = 5.0        # issue 16, section 3: PC-side latency p99 on an idle machine
 MOTION_COMS = (3, 8)
-PARTS = ("sensor_node", "netft_node", "decision", "action", "action_request", "action_accept",
-         "bridge", "bridge_check", "bridge_socket", "emulator_read")
-#: Shares inside another part (not candidates for the part that dominates).
-SUBPARTS = ("netft_node", "action_request", "action_accept", "bridge_check", "bridge_socket",
-            "emulator_read")
+PARTS = ("sensor_node", "netft_node", "decision", "decision_sample", "decision_wake",
+         "decision_compute", "decision_send", "decision_gc", "action", "send_call",
+         "action_request", "action_accept", "bridge", "bridge_check", "bridge_socket",
+         "emulator_read", "bridge_d71", "loopback", "arrival_read")
+#: The parts that add up to the headline (the kernel's arrival at the D71's socket), the
+#: candidates for the part that dominates the slowest cycles; without arrival stamps
+#: "bridge" (to the emulator's read) replaces "bridge_d71". The others are shares of these.
+HEADLINE_PARTS = ("sensor_node", "decision", "action", "bridge_d71")
 PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample callback)",
               "netft_node": "  of which in netft_node (arrival -> published)",
               "decision": "control decision (sample callback -> increment sent)",
+              "decision_sample": "  of which callback -> the sample in the window "
+                                 "(compensation)",
+              "decision_wake": "  of which sample in -> the goal thread's wake-up that "
+                               "sent (the cycle due, room, a core and the GIL)",
+              "decision_compute": "  of which awake -> increment computed (snapshot, law, "
+                                  "joints check)",
+              "decision_send": "  of which computed -> send called (release lock, server "
+                               "ready)",
+              "decision_gc": "  of which Python's collector (passes in callback -> send "
+                             "returned)",
               "action": "action hop (increment sent -> bridge accepts the Move)",
+              "send_call": "  of which send_goal_async itself (called -> returned, ff_control)",
               "action_request": "  of which sent -> the bridge's goal callback (DDS, "
                                 "executor wake and dispatch)",
               "action_accept": "  of which goal callback -> accepted (rclpy: goal handle, "
                                "response, status)",
-              "bridge": "bridge (Move accepted -> packet at the D71)",
+              "bridge": "bridge (Move accepted -> packet read by the emulator)",
               "bridge_check": "  of which the target check (accepted -> packet queued)",
               "bridge_socket": "  of which accepted -> packet into the socket (left the PC)",
-              "emulator_read": "  of which socket -> read by the emulator (sim_cell's wake)"}
+              "emulator_read": "  of which socket -> read by the emulator (sim_cell's wake)",
+              "bridge_d71": "bridge (Move accepted -> the packet's kernel arrival at the "
+                            "D71's socket)",
+              "loopback": "  of which into the socket -> the kernel's arrival at the D71's "
+                          "socket (loopback TCP)",
+              "arrival_read": "  of which the kernel's arrival -> read by the emulator "
+                              "(sim_cell's own wake-up, not the PC's)"}
 TRACE_ENV = {"increments": "FF_CONTROL_TRACE", "samples": "FF_CONTROL_SAMPLE_TRACE",
-             "netft": "NETFT_NODE_TRACE", "bridge": "KAWASAKI_BRIDGE_TRACE"}
+             "netft": "NETFT_NODE_TRACE", "bridge": "KAWASAKI_BRIDGE_TRACE",
+             "gc": "FF_CONTROL_GC_TRACE"}
+#: The increment trace's stage columns after the first three (ff_control/trace.py).
+STAGES = ("sample_in", "woke", "computed", "returned", "timed_out")
 
 
 def clock_offset_ns() -> int:
@@ -84,9 +108,28 @@ def read_trace(path: Path) -> list[tuple[int, int, int]]:
     if path.exists():
         for line in path.read_text().splitlines():
             parts = line.split()
-            if len(parts) == 3:
+            if len(parts) >= 3 and all(p.isdigit() for p in parts[:3]):
                 out.append((int(parts[0]), int(parts[1]), int(parts[2])))
     return out
+
+
+def read_stages(path: Path) -> dict[int, dict[str, int]]:
+    """Per increment (by its send time [monotonic ns]), its stage stamps (:data:`STAGES`;
+    rows without them are left out)."""
+    return {row[0]: dict(zip(STAGES, row[3:], strict=True))
+            for row in read_columns(path, 3 + len(STAGES))}
+
+
+def gc_pause_ns(passes: list[tuple[int, ...]], start_ns: int, end_ns: int) -> int:
+    """Collector time [ns] inside [start_ns, end_ns] (``passes``: sorted (start, duration,
+    ...) rows of ff_control's gc trace)."""
+    total = 0
+    i = bisect.bisect_left(passes, (start_ns - 10**9,))
+    for begin, duration, *_ in passes[i:]:
+        if begin >= end_ns:
+            break
+        total += max(0, min(end_ns, begin + duration) - max(start_ns, begin))
+    return total
 
 
 def read_motion_rx(wire_log: Path) -> list[float]:
@@ -99,6 +142,36 @@ def read_motion_rx(wire_log: Path) -> list[float]:
             if len(fields) >= 2 and int(fields[1]) in MOTION_COMS:
                 times.append(float(parts[0]))
     return times
+
+
+def read_motion_arrivals(wire_log: Path) -> tuple[list[float], int]:
+    """Per relative move of :func:`read_motion_rx` (same order), the kernel's arrival time
+    of the packet at the simulated D71's socket [monotonic s] (the ``KA`` line sim_cell
+    writes after its RX line; nan where there is none, e.g. an older sim_cell), and how
+    many of them had bytes queued behind them when read (their stamp may then be a later
+    segment's that the kernel merged: an upper bound, never early)."""
+    out: list[float] = []
+    behind = 0
+    pending = None          # the motion RX line waiting for its KA line: (id, com) text
+    for line in wire_log.read_text().splitlines():
+        parts = line.split(maxsplit=2)
+        if len(parts) != 3:
+            continue
+        if parts[1] == "RX":
+            if pending is not None:
+                out.append(float("nan"))
+            fields = parts[2].split()
+            pending = (fields[0], fields[1]) if (
+                len(fields) >= 2 and int(fields[1]) in MOTION_COMS) else None
+        elif parts[1] == "KA" and pending is not None:
+            fields = parts[2].split()
+            mine = tuple(fields[1:3]) == pending
+            out.append(float(fields[0]) if mine else float("nan"))
+            behind += int(mine and len(fields) > 3 and int(fields[3]) > 0)
+            pending = None
+    if pending is not None:
+        out.append(float("nan"))
+    return out, behind
 
 
 def correlate(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: int
@@ -138,7 +211,9 @@ def read_columns(path: Path, columns: int) -> list[tuple[int, ...]]:
 
 def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: int,
                 samples: list[tuple[int, ...]], netft: list[tuple[int, ...]],
-                bridge: list[tuple[int, ...]]) -> dict[str, np.ndarray]:
+                bridge: list[tuple[int, ...]], stages: dict[int, dict[str, int]] | None = None,
+                gc_passes: list[tuple[int, ...]] | None = None,
+                arrivals: list[float] | None = None) -> dict[str, np.ndarray]:
     """Per matched increment, the latency parts [s] (nan where a trace lacks the cycle).
 
     Args:
@@ -150,12 +225,17 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         bridge: the bridge's rows (goal acceptance monotonic ns, kind, packet queued ns[,
             packet into the socket ns[, goal request at the goal callback ns]]; 0 when not
             known).
+        stages: ff_control's stage stamps per increment (:func:`read_stages`).
+        gc_passes: ff_control's collector passes (start ns, duration ns, generation, ...).
+        arrivals: per packet of ``rx``, its kernel arrival at the D71's socket [monotonic s]
+            (:func:`read_motion_arrivals`; nan: not known).
 
     Returns:
         Arrays of equal length, one entry per increment matched to a packet: ``total``
         (record read -> packet at the emulator), ``from_arrival`` (record arrival -> packet
         at the emulator), ``wire`` and ``wire_from_arrival`` (the same to the packet into
-        the socket) and one per :data:`PARTS`.
+        the socket), ``d71`` and ``d71_from_arrival`` (the same to the kernel's arrival of
+        the packet at the D71's socket) and one per :data:`PARTS`.
     """
     callback = {stamp: start for start, stamp, *_ in samples}
     published = {stamp: (arrival, pub) for arrival, stamp, pub in netft}
@@ -164,8 +244,12 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
     requested = {row[0]: row[4] for row in bridge if len(row) > 4 and row[4]}
     goal_starts = sorted(start for start, *_ in bridge)
     sends = [t for t, _, _ in trace]
+    stages = stages or {}
+    passes = sorted(gc_passes or [])
     out: dict[str, list[float]] = {k: [] for k in ("total", "from_arrival", "wire",
-                                                   "wire_from_arrival", *PARTS)}
+                                                   "wire_from_arrival", "d71",
+                                                   "d71_from_arrival", "timed_out", *PARTS)}
+    arrivals = arrivals if arrivals is not None and len(arrivals) == len(rx) else None
     nan = float("nan")
     for i, (t_send, stamp, _kind) in enumerate(trace):
         if not stamp:
@@ -187,6 +271,18 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         out["netft_node"].append(pub - arrival if arrival and pub else nan)
         out["sensor_node"].append(cb - arrival_mono if cb is not None else nan)
         out["decision"].append(t_send - cb if cb is not None else nan)
+        st = stages.get(t_send, {})
+        seen, woke, computed = st.get("sample_in"), st.get("woke"), st.get("computed")
+        out["decision_sample"].append(seen - cb if seen and cb is not None else nan)
+        out["decision_wake"].append(woke - seen if seen and woke else nan)
+        out["decision_compute"].append(computed - woke if woke and computed else nan)
+        out["decision_send"].append(t_send - computed if computed else nan)
+        returned = st.get("returned")
+        out["send_call"].append(returned - t_send if returned else nan)
+        # 1e9 per timed-out wake-up: the part arrays are scaled by 1e-9 below.
+        out["timed_out"].append(st["timed_out"] * 1e9 if st else nan)
+        out["decision_gc"].append(gc_pause_ns(passes, cb, returned or t_send)
+                                  if passes and cb is not None else nan)
         out["action"].append(goal - t_send if goal is not None else nan)
         request = requested.get(goal) if goal is not None else None
         out["action_request"].append(request - t_send if request else nan)
@@ -196,6 +292,12 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         sent = written.get(goal) if goal is not None else None
         out["bridge_socket"].append(sent - goal if sent else nan)
         out["emulator_read"].append(rx_ns - sent if sent else nan)
+        at = arrivals[j] * 1e9 if arrivals is not None else nan
+        out["d71"].append(at - stamp_mono)
+        out["d71_from_arrival"].append(at - arrival_mono)
+        out["bridge_d71"].append(at - goal if goal is not None else nan)
+        out["loopback"].append(at - sent if sent else nan)
+        out["arrival_read"].append(rx_ns - at)
         out["wire"].append(sent - stamp_mono if sent else nan)
         out["wire_from_arrival"].append(sent - arrival_mono if sent else nan)
     return {k: np.array(v) * 1e-9 for k, v in out.items()}
@@ -212,10 +314,16 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
         values = values[np.isfinite(values)]
         return float(np.percentile(values, q)) * 1e3 if len(values) else float("nan")
 
-    total = parts["total"]
-    out = {"from_arrival_p50_ms": pct(parts["from_arrival"], 50),
+    # The headline: the kernel's arrival of the packet at the D71's socket where sim_cell
+    # logged it (what a capture on the wire shows; a real D71 is not on the PC, so its
+    # wake-up to read is not the PC's), else the emulator's read (an upper bound).
+    d71 = parts.get("d71")
+    on_wire = d71 is not None and len(d71) > 0 and bool(np.isfinite(d71).all())
+    total = d71 if on_wire else parts["total"]
+    out = {"headline": "d71_arrival" if on_wire else "emulator_read",
+           "from_arrival_p50_ms": pct(parts["from_arrival"], 50),
            "from_arrival_p99_ms": pct(parts["from_arrival"], 99)}
-    for key in ("wire", "wire_from_arrival"):
+    for key in ("wire", "wire_from_arrival", "d71", "d71_from_arrival"):
         if key in parts:
             out[f"{key}_p50_ms"] = pct(parts[key], 50)
             out[f"{key}_p99_ms"] = pct(parts[key], 99)
@@ -232,7 +340,22 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
             values = values[np.isfinite(values)]
             tail[name] = float(values.mean()) * 1e3 if len(values) else float("nan")
     out["tail_ms"] = tail
-    candidates = {k: v for k, v in tail.items() if k not in SUBPARTS and np.isfinite(v)}
+    if "timed_out" in parts:
+        # The share of cycles whose goal-thread wake-up was a timeout (the cycle came due by
+        # time, on a sample that had waited), overall and in the slowest 1 %.
+        timed = parts["timed_out"]
+        known = np.isfinite(timed)
+        out["timed_out_share"] = float(timed[known].mean()) if known.any() else float("nan")
+        if len(total):
+            slow_t = timed[slow][np.isfinite(timed[slow])]
+            out["timed_out_share_tail"] = (float(slow_t.mean()) if len(slow_t)
+                                           else float("nan"))
+    gc_part = parts.get("decision_gc")
+    if gc_part is not None and np.isfinite(gc_part).any():
+        known = gc_part[np.isfinite(gc_part)]
+        out["gc_cycles_share"] = float((known > 0).mean())
+    heads = HEADLINE_PARTS if on_wire else (*HEADLINE_PARTS[:-1], "bridge")
+    candidates = {k: v for k, v in tail.items() if k in heads and np.isfinite(v)}
     out["dominant"] = max(candidates, key=candidates.get) if candidates else ""
     return out
 
@@ -308,7 +431,10 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     load.append(load_average()[0])
     samples, netft = read_columns(paths["samples"], 3), read_columns(paths["netft"], 3)
     bridge = [row for n in (5, 4, 3) for row in read_columns(paths["bridge"], n)]
-    parts = cycle_parts(trace, rx, offset, samples, netft, bridge)
+    gc_passes = read_columns(paths["gc"], 4)
+    arrivals, merged = read_motion_arrivals(cell.wire_log)
+    parts = cycle_parts(trace, rx, offset, samples, netft, bridge, read_stages(trace_path),
+                        gc_passes, arrivals)
     summary = summarize(parts)
     per_sample = cpu_per_message(
         {"idle": idle, "goal": cpu}, windows,
@@ -341,7 +467,29 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
             "ff_control_executor": executor or "config/cell.yaml",
             "priority_asked": str(setting), "priority_applied": applied,
             "priority_used": used,
-            "runqueue_wait": runqueue_wait(sched, elapsed, len(trace))}
+            "runqueue_wait": runqueue_wait(sched, elapsed, len(trace)),
+            "gc_passes": gc_summary(gc_passes, windows["goal"]),
+            "motion_packets": len(rx), "arrival_stamps": int(np.isfinite(arrivals).sum()),
+            "arrival_stamps_merged": merged}
+
+
+def gc_summary(passes: list[tuple[int, ...]], window: tuple[float, float]
+               ) -> dict[str, dict[str, float]]:
+    """ff_control's collector passes in the goal window, per generation: count, per second,
+    the longest and the total pause [ms]."""
+    start, end = int(window[0] * 1e9), int(window[1] * 1e9)
+    out: dict[str, dict[str, float]] = {}
+    seconds = (end - start) * 1e-9
+    for begin, duration, generation, _collected in passes:
+        if start <= begin < end:
+            g = out.setdefault(str(generation), {"count": 0, "max_ms": 0.0, "total_ms": 0.0})
+            g["count"] += 1
+            g["max_ms"] = max(g["max_ms"], duration * 1e-6)
+            g["total_ms"] += duration * 1e-6
+    for g in out.values():
+        g["per_s"] = round(g["count"] / seconds, 1) if seconds else 0.0
+        g["max_ms"], g["total_ms"] = round(g["max_ms"], 3), round(g["total_ms"], 1)
+    return out
 
 
 def runqueue_wait(sched: dict[str, list[int]], elapsed: float, cycles: int
@@ -437,22 +585,46 @@ def rows(result: dict) -> list[Row]:
     n = result["cycles_matched"]
     if result["cycles_requested"] > n:
         n = f"{n} of {result['cycles_requested']}"
-    p99 = result["p99_ms"]
+    on_wire = result.get("headline") == "d71_arrival"
+    p99 = result["d71_p99_ms"] if on_wire else result["p99_ms"]
     ok = p99 <= TARGET_P99_MS
     target = f"<= {TARGET_P99_MS:g} ms"
     if not ok and np.isfinite(p99):
         dominant = result.get("dominant", "")
         target += (f"; missed by {p99 - TARGET_P99_MS:.2f} ms, "
                    f"p99 cycles dominated by {dominant or '(parts not traced)'}")
-    out = [
-        Row("latency", f"record read by netft_node -> move at D71, p50 [ms] ({n} cycles)",
-            result["p50_ms"], fmt=".2f"),
-        Row("latency", f"record read by netft_node -> move at D71, p99 [ms] ({n} cycles)",
-            p99, target, ok, fmt=".2f"),
-        Row("latency", "record arrival at netft_node -> move at D71, p50/p99 [ms]",
-            result.get("from_arrival_p50_ms", float("nan")),
+    read = [
+        Row("latency", f"record read by netft_node -> move read by the D71 emulator, p50 [ms] "
+            f"({n} cycles)", result["p50_ms"], fmt=".2f"),
+        Row("latency", f"record read by netft_node -> move read by the D71 emulator, p99 [ms] "
+            f"({n} cycles)", p99 if not on_wire else result["p99_ms"],
+            target if not on_wire else "sim_cell's own wake-up added: an upper bound, not "
+            "the headline", ok if not on_wire else None, fmt=".2f"),
+        Row("latency", "record arrival at netft_node -> move read by the D71 emulator, "
+            "p50/p99 [ms]", result.get("from_arrival_p50_ms", float("nan")),
             f"p99 {result.get('from_arrival_p99_ms', float('nan')):.2f}", fmt=".2f"),
     ]
+    out = read
+    if on_wire:
+        # The headline: the packet's arrival at the D71's socket as the kernel stamped it
+        # (SO_TIMESTAMPNS; what a capture of the wire shows). A real D71 is hardware of its
+        # own: sim_cell's wake-up to read the packet is not the PC's latency.
+        m = result["d71_cycles"]
+        out = [
+            Row("latency", f"record read by netft_node -> motion packet at the D71's socket "
+                f"(kernel arrival, the headline), p50 [ms] ({m} cycles)",
+                result["d71_p50_ms"], fmt=".2f"),
+            Row("latency", f"record read by netft_node -> motion packet at the D71's socket "
+                f"(kernel arrival, the headline), p99 [ms] ({m} cycles)", p99, target, ok,
+                fmt=".2f"),
+            Row("latency", "record arrival at netft_node -> motion packet at the D71's socket "
+                "(kernel arrival), p50/p99 [ms]", result["d71_from_arrival_p50_ms"],
+                f"p99 {result['d71_from_arrival_p99_ms']:.2f}", fmt=".2f"),
+            *read,
+            Row("latency", "  motion packets with bytes queued behind them at the read "
+                "(their kernel stamp may be a later segment's: late, never early)",
+                result.get("arrival_stamps_merged", 0), f"of {result.get('arrival_stamps', 0)}"
+                f" stamped, {result.get('motion_packets', 0)} motion packets", fmt=".0f")]
     if result.get("wire_cycles"):
         # The PC side alone: up to the packet's last byte into the D71 socket (the D71 is
         # not on a real cell's PC; the rows above add sim_cell's wake-up to read it).
@@ -460,6 +632,9 @@ def rows(result: dict) -> list[Row]:
         wire_ok = wire <= TARGET_P99_MS
         wire_target = f"<= {TARGET_P99_MS:g} ms" + (
             "" if wire_ok else f"; missed by {wire - TARGET_P99_MS:.2f} ms")
+        if on_wire:     # the headline above has the target (this plus the loopback hop)
+            wire_ok, wire_target = None, "the bridge's write returned (the headline adds " \
+                "the loopback delivery)"
         m = result["wire_cycles"]
         out += [
             Row("latency", f"record read by netft_node -> packet into the D71 socket, p50 [ms] "
@@ -478,6 +653,18 @@ def rows(result: dict) -> list[Row]:
         out.append(Row("latency", f"  {PART_NAMES[name]}, p50/p99 [ms]", result[key],
                        f"p99 {result[f'{name}_p99_ms']:.2f}; in p99 cycles "
                        f"{tail.get(name, float('nan')):.2f}", fmt=".2f"))
+    if np.isfinite(result.get("timed_out_share", float("nan"))):
+        out.append(Row("latency", "  cycles started by a timed-out wake-up (due by time, on "
+                       "a sample that waited) [%]", 100 * result["timed_out_share"],
+                       f"in p99 cycles {100 * result.get('timed_out_share_tail', math.nan):.0f}"
+                       " %", fmt=".0f"))
+    if "gc_cycles_share" in result:
+        passes = result.get("gc_passes", {})
+        out.append(Row("latency", "  cycles with a collector pass inside the decision [%]",
+                       100 * result["gc_cycles_share"], "; ".join(
+                           f"gen {g}: {v['count']} in the goal, longest {v['max_ms']:.2f} ms"
+                           for g, v in sorted(passes.items())) or "none in the goal",
+                       fmt=".1f"))
     out += [
         Row("latency", "  record -> increment sent by ff_control, p50/p99 [ms]",
             result["decide_p50_ms"], f"p99 {result['decide_p99_ms']:.2f}", fmt=".2f"),
