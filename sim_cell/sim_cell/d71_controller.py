@@ -42,6 +42,9 @@ log = logging.getLogger(__name__)
 
 MECH_SPEED_MAX_MM_S = 8000
 IDLE_POLL = 0.5  # [s] longest time between two steps when nothing is due
+#: [s] A packet's arrival stamp (the kernel's, moved from the realtime clock) counts at most
+#: this long before the emulator read it: beyond, it is the stamp that is off.
+ARRIVAL_MAX_AGE = 0.05
 
 
 @dataclass
@@ -176,7 +179,8 @@ class D71Controller:
         session.last_rx = now  # the watchdog counts whole packets, heartbeats included
         if raw.com == p.Com.HEARTBEAT:
             return []
-        came = now if arrival is None else min(arrival, now)
+        # (never from after the read, nor from longer ago than a stepped clock could make it)
+        came = now if arrival is None else min(max(arrival, now - ARRIVAL_MAX_AGE), now)
         scan = self.config.scan_period
         if scan > 0:
             taken = math.ceil(came / scan - 1e-9) * scan  # the receive task's next scan

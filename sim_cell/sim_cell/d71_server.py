@@ -323,7 +323,8 @@ class D71Emulator:
             self.wire_log.write("RX", text)
             if arrival is not None:
                 self.wire_log.write("KA", f"{arrival:.6f} {text[:13]} {behind}")
-            replies = self.controller.receive(raw, time.monotonic())
+            # a hold takes effect as of its arrival's scan, not this late read
+            replies = self.controller.receive(raw, time.monotonic(), arrival)
         self._wake.set()
         self._plan_wake.set()
         for reply in replies:

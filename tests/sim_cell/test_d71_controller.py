@@ -14,7 +14,7 @@ import pytest
 
 from kawasaki_bridge import protocol as p
 from sim_cell.d71_config import D71Config
-from sim_cell.d71_controller import D71Controller
+from sim_cell.d71_controller import ARRIVAL_MAX_AGE, D71Controller
 from sim_cell.robot import SimRobot
 
 HOME = np.radians([0.0, 20.0, -70.0, 0.0, -90.0, 0.0])
@@ -246,6 +246,13 @@ def test_a_hold_read_late_takes_effect_from_its_arrival_at_the_socket(scan, dece
     cell.run(0.1 if scan else 0.0)
     if not scan:
         np.testing.assert_allclose(cell.robot.joints(), read, atol=1e-12)
+        # a stamp far older than the read (a stepped realtime clock) counts as 50 ms old
+        cell = Cell()
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)
+        before = cell.robot.joints_at(cell.clock.t - ARRIVAL_MAX_AGE)
+        cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=cell.clock.t - 10.0)
+        np.testing.assert_allclose(cell.robot.joints(), before, atol=1e-12)
 
 
 def test_the_watchdog_ends_the_session_with_a_held_state_and_drops_the_queue():
