@@ -107,6 +107,9 @@ class SensingNode(Node):
         self.pose_error = (math.nan, math.nan)      # [m], [rad]
         self.pose_error_max = (0.0, 0.0)
         self.last_base = np.zeros(6)
+        self._joints_key: list | None = None    # the joints of the last compensator update
+        self._pose_check_key: tuple | None = None   # joints and pose of the last pose check
+        self._checked_with = None                   # ... and the kinematics it used
         self._sensor_bias = (0.0,) * 6
         self._warned_no_joints = False
         self._trace = trace.samples_from_env()      # None unless benchmarking
@@ -190,11 +193,19 @@ class SensingNode(Node):
             else:
                 index = {name: i for i, name in enumerate(msg.name)}
                 joints = np.array([msg.position[index[n]] for n in JOINT_NAMES], dtype=float)
-            self.pipeline.compensator.set_joints(joints, self._controller_rotation())
+            key = joints.tolist()
+            rotation = self._controller_rotation()
+            # At rest the bridge repeats the same joints at 100 Hz: the pose-dependent terms
+            # are those of the last update (a pure function of the joints), so they stay.
+            if key != self._joints_key or rotation is not None \
+                    or not self.pipeline.compensator.ready:
+                self.pipeline.compensator.set_joints(joints, rotation)
         except (KeyError, IndexError, ControlError) as err:
+            self._joints_key = None
             self.get_logger().warning(f"bad /joint_states ignored: {err}",
                                       throttle_duration_sec=2.0)
             return
+        self._joints_key = key
         self.joints = joints
 
     def _on_flange_pose(self, data: bytes) -> None:
@@ -204,14 +215,19 @@ class SensingNode(Node):
         except (CdrError, ControlError) as err:
             self.get_logger().warning(f"/flange_pose ignored: {err}", throttle_duration_sec=2.0)
             return
-        position = np.array([px, py, pz])
         self.flange_rotation = rotation
         joints = self.joints
         if joints is None or self.moving:
             return      # the two poses come from different packets: compare at rest only
-        model = self.pipeline.check_kinematics.forward(joints)
-        error = (float(np.linalg.norm(model.translation - position)),
-                 rotation_angle(model.rotation, rotation))
+        # At rest both repeat at 100 Hz: the same joints and pose give the same difference.
+        key = (self._joints_key, px, py, pz, qx, qy, qz, qw)
+        if key == self._pose_check_key and self.pipeline.check_kinematics is self._checked_with:
+            error = self.pose_error
+        else:
+            model = self.pipeline.check_kinematics.forward(joints)
+            error = (float(np.linalg.norm(model.translation - np.array([px, py, pz]))),
+                     rotation_angle(model.rotation, rotation))
+            self._pose_check_key, self._checked_with = key, self.pipeline.check_kinematics
         self.pose_error = error
         self.pose_error_max = (max(self.pose_error_max[0], error[0]),
                                max(self.pose_error_max[1], error[1]))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.event_handler import EventHandler
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from ff_control.euler import rotation_angle
@@ -183,3 +184,52 @@ def test_drop_default_handlers_keeps_what_is_asked(rclpy_context):
         assert node.destroy_publisher(pub) and node.destroy_subscription(sub)
     finally:
         node.destroy_node()
+
+
+def test_at_rest_repeated_joints_and_pose_reuse_the_last_update_with_the_same_values(nodes):
+    """At rest the bridge repeats the same joints and flange pose at 100 Hz: the compensator
+    is updated, and the pose checked, only when they change; the compensated sample and the
+    pose difference are those of a fresh update, and after a diagnostics read
+    (take_pose_error_max) the repeated pose still reports its difference."""
+    control, sensing, feeder, executor = nodes
+    compensator, check = sensing.pipeline.compensator, sensing.pipeline.check_kinematics
+    updates, checks = [], []
+    set_joints, forward = compensator.set_joints, check.forward
+    compensator.set_joints = lambda *a: updates.append(a[0].copy()) or set_joints(*a)
+    check.forward = lambda q: checks.append(q.copy()) or forward(q)
+    reference = Pipeline.build(control.config).compensator
+
+    def sample() -> np.ndarray:
+        s = compensator.process(np.array(WRENCH))
+        return np.concatenate((s.wrench_in_sensor, s.wrench_in_base, s.reduced_moments))
+
+    def expected(joints: np.ndarray) -> np.ndarray:
+        reference.set_joints(joints)
+        s = reference.process(np.array(WRENCH))
+        return np.concatenate((s.wrench_in_sensor, s.wrench_in_base, s.reduced_moments))
+
+    moved = JOINTS + np.radians([0.0, 0.5, 0.0, 0.0, -0.25, 0.0])
+    model = check.copy().forward(JOINTS)
+    pose = PoseStamped()
+    p, o = pose.pose.position, pose.pose.orientation
+    p.x, p.y, p.z = (model.translation + [0.002, 0.0, 0.0]).tolist()
+    o.x, o.y, o.z, o.w = _quaternion(model.rotation)
+    raw = serialize_message(pose)
+    for joints, calls in ((JOINTS, 1), (JOINTS, 1), (JOINTS, 1), (moved, 2), (moved, 2),
+                          (JOINTS, 3)):
+        sensing._on_joints(JointState(name=list(JOINT_NAMES), position=joints.tolist()))
+        assert len(updates) == calls
+        np.testing.assert_array_equal(updates[-1], joints)
+        np.testing.assert_array_equal(sample(), expected(joints))    # bit for bit
+    for _ in range(3):
+        sensing._on_flange_pose(raw)
+        assert len(checks) == 1
+        assert sensing.pose_error[0] == pytest.approx(0.002, abs=1e-12)
+        assert sensing.take_pose_error_max() == sensing.pose_error      # each read, again
+    first = sensing.pose_error
+    sensing._on_joints(JointState(name=list(JOINT_NAMES), position=moved.tolist()))
+    sensing._on_flange_pose(raw)
+    assert len(checks) == 2 and sensing.pose_error != first
+    sensing.moving = True           # moving: never compared (different packets)
+    sensing._on_flange_pose(raw)
+    assert len(checks) == 2
