@@ -19,10 +19,11 @@ Feedback callbacks run under the lock and must not block.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
-import uuid
 
+import numpy as np
 from rclpy.action import ActionClient
 
 
@@ -124,7 +125,9 @@ class GoalResultClient:
         :meth:`get_result_async`.
         """
         request = self._goal_request()
-        request.goal_id.uuid = list(uuid.uuid4().bytes)
+        # 16 random bytes as a uint8 array: the UUID setter then checks no element (a list
+        # is checked value by value; uuid.uuid4() builds an object around the same bytes).
+        request.goal_id.uuid = np.frombuffer(os.urandom(16), dtype=np.uint8)
         request.goal = goal
         return request.goal_id, self._goal.call_async(request)
 
