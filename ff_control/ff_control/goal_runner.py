@@ -123,6 +123,7 @@ class _Run:
         self.overtaken: list[MoveCall] = []  # released, not yet accepted by the bridge
         self.busy_drops = 0         # increments the controller dropped as busy (reply 4)
         self.old_samples = 0        # streaming cycles skipped: the newest sample too old
+        self.last_done_at = 0.0     # [s] monotonic: the newest end of a reaped increment
         self.contact_holds = 0      # holds of the contact law (touched, past the set point)
         self.contact_approach = False   # contact: the steps in flight were sent in free space
         self.contact_moving = False     # contact: steps are in flight (the sample watch)

@@ -57,6 +57,7 @@ class MoveCall:
         self.error: str | None = None
         self.sent_at = 0.0          # [s] monotonic, set by the runner
         self.accepted_at = 0.0      # [s] monotonic: the bridge accepted the goal (0: not yet)
+        self.done_at = 0.0          # [s] monotonic: it ended (0: not yet)
         self.released = False       # ended by the runner's own release hold: no failure
         # The release watch's: the increment (Move target) and the loop error it was
         # computed from, 6 floats each (set by the runner when it sends it).
@@ -68,6 +69,7 @@ class MoveCall:
     def done(self, result: MoveResult | None = None, error: str | None = None) -> None:
         with self._lock:
             self.result, self.error = result, error
+            self.done_at = time.monotonic()
             self.event.set()
             callbacks, self._callbacks = self._callbacks, []
         for callback in callbacks:

@@ -45,10 +45,13 @@ _RELEASE_LOCK = threading.Lock()
 class StreamingMoves:
     """Mixin of :class:`~ff_control.goal_runner.GoalRunner`: increments in flight."""
 
-    def _send(self, run: _Run, increment, computed_ns: int = 0) -> MoveCall:
+    def _send(self, run: _Run, increment, computed_ns: int = 0, allowed_ns: int = 0
+              ) -> MoveCall:
         """Send one increment (never waiting); it joins the goal's increments in flight.
 
-        ``computed_ns``: when the increment was computed [monotonic ns] (the trace's).
+        For the trace: ``computed_ns``, when the increment was computed, and
+        ``allowed_ns``, when its cycle could first start (due and room in the queue)
+        [monotonic ns; 0: not known].
         """
         self.moves_sent += 1
         sent_ns = time.monotonic_ns()
@@ -60,7 +63,7 @@ class StreamingMoves:
             woke, timed_out = self._woke
             self.trace.increment_sent(stamp, increment.kind, sent_ns, (
                 seen_ns if seen == stamp else 0, woke, computed_ns, time.monotonic_ns(),
-                int(timed_out)))
+                int(timed_out), allowed_ns))
         self.log.debug(f"move #{self.moves_sent}: kind {increment.kind} "
                        f"{np.round(increment.target, 6).tolist()}")
         call.sent_at = self.clock.monotonic()
@@ -173,6 +176,9 @@ class StreamingMoves:
         self.averager.want(self._config.average_samples)
         next_cycle = self.clock.monotonic()
         used = None
+        # [s] monotonic since when the queue has had room (the trace's "allowed"): the end
+        # of the increment that made it, when it was full before.
+        room_since = -math.inf
         while True:
             now_obs = self._observation(run)     # once per wake: every sample wakes it
             ended = self._pending_end(run, now_obs) or self._reap(run)
@@ -183,9 +189,14 @@ class StreamingMoves:
             flight = run.flight
             room = len(flight) < self._config.queue_depth and not any(
                 f[0].released for f in flight)
+            if not room:
+                room_since = math.nan
+            elif math.isnan(room_since):
+                room_since = run.last_done_at or now
             newest = self.averager.window_newest_ns
             if room and now >= next_cycle and self.averager.full and newest != used:
                 # Each increment on a window with at least one sample the last one lacked.
+                allowed_ns = int(max(next_cycle, room_since) * 1e9)
                 next_cycle, used = now + self._config.cycle_period, newest
                 holds = run.release_holds
                 self._apply_staged(loop)
@@ -211,7 +222,7 @@ class StreamingMoves:
                         if run.ended is not None:
                             return run.ended   # ended (and held) by the sample thread
                         if run.release_holds == holds:
-                            self._send(run, increment, computed_ns)
+                            self._send(run, increment, computed_ns, allowed_ns)
                         else:
                             self.log.info("increment dropped: a release hold came while "
                                           "it was computed")
@@ -263,7 +274,9 @@ class StreamingMoves:
         keep = []
         for f in run.flight:
             call = f[0]
-            if not call.event.is_set():
+            if call.event.is_set():
+                run.last_done_at = max(run.last_done_at, call.done_at)
+            else:
                 if now - call.sent_at > limit:
                     return LoopEnded(Reason.MOVE_FAILED,
                                      f"increment not completed within {limit:.1f} s")

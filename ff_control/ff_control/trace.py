@@ -4,15 +4,17 @@ Off by default. With the environment variable ``FF_CONTROL_TRACE`` set to a file
 control node appends one line per increment it sends to /kawasaki/move::
 
     <monotonic ns at send> <stamp ns of the newest wrench sample averaged> <kind> \
-        <sample in ns> <woke ns> <computed ns> <returned ns> <timed out>
+        <sample in ns> <woke ns> <computed ns> <returned ns> <timed out> <allowed ns>
 
-the last five (monotonic ns; 0 where not known) split the control decision into stages:
+the last six (monotonic ns; 0 where not known) split the control decision into stages:
 the newest sample handed to the goal runner (:meth:`GoalRunner.on_sample`, after the
 average took it), the goal thread's wake-up that started the cycle, the increment computed
 (the loop's step: law, clamps, the joints check), the send called (the first column) and
 returned (``send_goal_async``), and whether that wake-up was a timeout (1: the cycle came
-due by time, 0: an event: a sample or a move's end). The line is written after the send
-returns, so writing it adds nothing to the traced cycle.
+due by time, 0: an event: a sample or a move's end), and when the cycle could first start
+(streaming: its period passed and the queue had room; a sample older than that waited for
+the loop's pacing or the controller's queue, not for the PC). The line is written after the
+send returns, so writing it adds nothing to the traced cycle.
 
 The stamp is the /netft/wrench header stamp (system clock, set by netft_node when it read
 the record), so ``ff_tools.bench.latency`` can measure from the record's arrival at
@@ -58,7 +60,8 @@ class IncrementTrace:
                 the average the increment was computed from.
             kind: the Move goal kind (3 joints relative, 8 flange relative).
             sent_ns: when the send was called [monotonic ns] (None: now).
-            stages: sample in, woke, computed, returned [monotonic ns], timed out (0/1).
+            stages: sample in, woke, computed, returned [monotonic ns], timed out (0/1),
+                allowed [monotonic ns].
         """
         sent = time.monotonic_ns() if sent_ns is None else sent_ns
         extra = "".join(f" {int(v)}" for v in stages)

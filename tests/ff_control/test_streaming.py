@@ -464,8 +464,8 @@ def test_an_increment_computed_across_a_release_hold_is_never_sent(monkeypatch):
 
 def test_a_traced_increment_carries_its_stages_in_order(tmp_path):
     """The bench's decision stages: sample in, the goal thread's wake, computed, send
-    called and returned; with a 50 ms cycle period the cycles come due by time (a timed-out
-    wake-up on a sample that waited)."""
+    called and returned, and when the cycle could first start; with a 50 ms cycle period
+    the cycles come due by time (a timed-out wake-up on a sample that waited)."""
     from ff_control.trace import IncrementTrace
 
     runner, mover, averager = streaming(cycle_period=0.05)
@@ -477,9 +477,13 @@ def test_a_traced_increment_carries_its_stages_in_order(tmp_path):
     runner.trace.close()
     rows = [[int(v) for v in line.split()]
             for line in (tmp_path / "inc.trace").read_text().splitlines()]
-    assert len(rows) == len(mover.calls) and all(len(r) == 8 for r in rows)
-    for sent, stamp, kind, seen, woke, computed, returned, timed_out in rows:
+    assert len(rows) == len(mover.calls) and all(len(r) == 9 for r in rows)
+    for sent, stamp, kind, seen, woke, computed, returned, timed_out, allowed in rows:
         assert stamp > 0 and kind == 8 and timed_out in (0, 1)
         assert 0 < woke <= computed <= sent <= returned
         assert seen == 0 or seen <= sent
+        assert 0 < allowed <= woke         # the cycle could start (due, room) before it did
     assert any(r[3] for r in rows) and any(r[7] == 1 for r in rows)
+    # Each later cycle came due a cycle period after the wake-up of the one before.
+    for before, after in zip(rows, rows[1:], strict=False):
+        assert after[8] - before[4] >= 50_000_000

@@ -157,8 +157,11 @@ def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp
     for i, c in enumerate(cycles):
         sent, stamp, kind = c["increment"]
         callback = c["sample"][0]
+        # Cycles 0 and 1 could start 1.5 ms after their sample came in (the cycle period
+        # or the queue), 2 and 3 before it (the sample itself started them).
+        allowed = callback + MS // 10 + (3 * MS // 2 if i < 2 else -MS)
         t.increment_sent(stamp, kind, sent, (callback + MS // 10, callback + 2 * MS,
-                                             sent - MS // 2, sent + MS // 5, i % 2))
+                                             sent - MS // 2, sent + MS // 5, i % 2, allowed))
     t.close()
     increments = read_trace(path)
     assert increments == [c["increment"] for c in cycles]
@@ -177,8 +180,13 @@ def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp
     np.testing.assert_allclose(parts["decision_sample"] + parts["decision_wake"]
                                + parts["decision_compute"] + parts["decision_send"],
                                parts["decision"])
+    np.testing.assert_allclose(parts["decision_pacing"] * 1e3, [1.5, 1.5, 0, 0])
     summary = summarize(parts)
     assert summary["timed_out_share"] == pytest.approx(0.5)
+    assert summary["unpaced_cycles"] == 2
+    total_ms = parts["total"] * 1e3
+    assert summary["pc_own_p50_ms"] == pytest.approx(float(np.median(total_ms)) - 0.75)
+    assert summary["unpaced_p99_ms"] == pytest.approx(float(np.percentile(total_ms[2:], 99)))
     assert summary["gc_cycles_share"] == pytest.approx(0.25)
     assert gc_pause_ns(passes, inside + MS // 8, inside + MS) == MS // 8
     # Without stage columns (an older trace) the stages are nan, the rest still there.

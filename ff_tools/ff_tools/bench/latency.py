@@ -53,7 +53,8 @@ from .common import Row, load_average
 
 TARGET_P99_MS = 5.0        # issue 16, section 3: PC-side latency p99 on an idle machine
 MOTION_COMS = (3, 8)
-PARTS = ("sensor_node", "netft_node", "decision", "decision_sample", "decision_wake",
+PARTS = ("sensor_node", "netft_node", "decision", "decision_pacing", "decision_sample",
+         "decision_wake",
          "decision_compute", "decision_send", "decision_gc", "action", "send_call",
          "action_request", "action_accept", "bridge", "bridge_check", "bridge_socket",
          "emulator_read", "bridge_d71", "loopback", "arrival_read")
@@ -64,6 +65,8 @@ HEADLINE_PARTS = ("sensor_node", "decision", "action", "bridge_d71")
 PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample callback)",
               "netft_node": "  of which in netft_node (arrival -> published)",
               "decision": "control decision (sample callback -> increment sent)",
+              "decision_pacing": "  of which the sample waited for the cycle period or "
+                                 "queue room on the D71 (not the PC's)",
               "decision_sample": "  of which callback -> the sample in the window "
                                  "(compensation)",
               "decision_wake": "  of which sample in -> the goal thread's wake-up that "
@@ -94,7 +97,7 @@ TRACE_ENV = {"increments": "FF_CONTROL_TRACE", "samples": "FF_CONTROL_SAMPLE_TRA
              "netft": "NETFT_NODE_TRACE", "bridge": "KAWASAKI_BRIDGE_TRACE",
              "gc": "FF_CONTROL_GC_TRACE"}
 #: The increment trace's stage columns after the first three (ff_control/trace.py).
-STAGES = ("sample_in", "woke", "computed", "returned", "timed_out")
+STAGES = ("sample_in", "woke", "computed", "returned", "timed_out", "allowed")
 
 
 def clock_offset_ns() -> int:
@@ -116,8 +119,11 @@ def read_trace(path: Path) -> list[tuple[int, int, int]]:
 def read_stages(path: Path) -> dict[int, dict[str, int]]:
     """Per increment (by its send time [monotonic ns]), its stage stamps (:data:`STAGES`;
     rows without them are left out)."""
-    return {row[0]: dict(zip(STAGES, row[3:], strict=True))
-            for row in read_columns(path, 3 + len(STAGES))}
+    out = {row[0]: dict(zip(STAGES, row[3:], strict=False))
+           for row in read_columns(path, 2 + len(STAGES))}     # before "allowed" was traced
+    out.update({row[0]: dict(zip(STAGES, row[3:], strict=True))
+                for row in read_columns(path, 3 + len(STAGES))})
+    return out
 
 
 def gc_pause_ns(passes: list[tuple[int, ...]], start_ns: int, end_ns: int) -> int:
@@ -273,6 +279,8 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         out["decision"].append(t_send - cb if cb is not None else nan)
         st = stages.get(t_send, {})
         seen, woke, computed = st.get("sample_in"), st.get("woke"), st.get("computed")
+        allowed = st.get("allowed")
+        out["decision_pacing"].append(max(0, allowed - seen) if seen and allowed else nan)
         out["decision_sample"].append(seen - cb if seen and cb is not None else nan)
         out["decision_wake"].append(woke - seen if seen and woke else nan)
         out["decision_compute"].append(computed - woke if woke and computed else nan)
@@ -350,6 +358,17 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
             slow_t = timed[slow][np.isfinite(timed[slow])]
             out["timed_out_share_tail"] = (float(slow_t.mean()) if len(slow_t)
                                            else float("nan"))
+    pacing = parts.get("decision_pacing")
+    if pacing is not None and np.isfinite(pacing).any() and len(total):
+        # The PC's own latency: the headline less the time the sample waited for the loop's
+        # cycle period or for room in the D71's queue (brief: that wait is not the PC's);
+        # and the headline over the cycles whose sample waited for neither.
+        known = np.isfinite(pacing)
+        own = total[known] - pacing[known]
+        out["pc_own_p50_ms"], out["pc_own_p99_ms"] = pct(own, 50), pct(own, 99)
+        unpaced = total[known & (pacing <= 0)]
+        out["unpaced_cycles"] = int(len(unpaced))
+        out["unpaced_p50_ms"], out["unpaced_p99_ms"] = pct(unpaced, 50), pct(unpaced, 99)
     gc_part = parts.get("decision_gc")
     if gc_part is not None and np.isfinite(gc_part).any():
         known = gc_part[np.isfinite(gc_part)]
@@ -361,7 +380,8 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
 
 
 def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: float = 0.5,
-        idle_s: float = 10.0, executor: str | None = None, priority: str = "fifo") -> dict:
+        idle_s: float = 10.0, executor: str | None = None, priority: str = "fifo",
+        sim_priority: str = "off") -> dict:
     """Run the cell until ``cycles`` increments were traced; return the latency figures.
 
     Before the goal, the cell idles ``idle_s`` seconds (no goal, sensor streaming): each
@@ -372,8 +392,12 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     (:mod:`ff_tools.priority`: ``fifo[:N]``, ``nice[:N]``, ``off``); what each node's
     threads ran at, read back from the kernel at the goal's end, is in ``priority_used``,
     and each node's run-queue wait (runnable without a CPU) in ``runqueue_wait``.
+    ``sim_priority``: sim_cell's, the same way (``off``: as started). It stands in for the
+    D71 and the Net F/T box, hardware that never waits for the PC's CPU; starved by the
+    raised PC nodes it sends records late (gaps at netft_node) and reads packets late.
     """
     setting = prio.parse(priority)
+    sim_setting = prio.parse(sim_priority)
     use_own_domain()
     # The trace files' folder exists before the cell: a fresh temp folder for them.
     folder = Path(tempfile.mkdtemp(prefix="bench_latency_trace_"))
@@ -386,6 +410,8 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     pids = cell_pids(cell)
     applied = {name: prio.apply(pid, setting).describe() for name, pid in pids.items()
                if name in prio.PC_NODES}
+    if "sim_cell" in pids and str(sim_setting) != "off":
+        applied["sim_cell"] = prio.apply(pids["sim_cell"], sim_setting).describe()
     pusher = PushingOperator(op)
     load = [load_average()[0]]
     used: dict[str, str] = {}
@@ -466,6 +492,7 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
             "load_average_1min": load, "logs": str(cell.log_dir), "trace": str(folder),
             "ff_control_executor": executor or "config/cell.yaml",
             "priority_asked": str(setting), "priority_applied": applied,
+            "sim_priority_asked": str(sim_setting),
             "priority_used": used,
             "runqueue_wait": runqueue_wait(sched, elapsed, len(trace)),
             "gc_passes": gc_summary(gc_passes, windows["goal"]),
@@ -653,6 +680,15 @@ def rows(result: dict) -> list[Row]:
         out.append(Row("latency", f"  {PART_NAMES[name]}, p50/p99 [ms]", result[key],
                        f"p99 {result[f'{name}_p99_ms']:.2f}; in p99 cycles "
                        f"{tail.get(name, float('nan')):.2f}", fmt=".2f"))
+    if np.isfinite(result.get("pc_own_p99_ms", float("nan"))):
+        what = "motion packet at the D71's socket" if on_wire else "move read by the emulator"
+        out += [
+            Row("latency", f"  the headline less the sample's wait for the cycle period or "
+                f"queue room (the PC's own: record read -> {what}), p50/p99 [ms]",
+                result["pc_own_p50_ms"], f"p99 {result['pc_own_p99_ms']:.2f}", fmt=".2f"),
+            Row("latency", "  the headline over the cycles whose sample waited for neither, "
+                f"p50/p99 [ms] ({result['unpaced_cycles']} cycles)", result["unpaced_p50_ms"],
+                f"p99 {result['unpaced_p99_ms']:.2f}", fmt=".2f")]
     if np.isfinite(result.get("timed_out_share", float("nan"))):
         out.append(Row("latency", "  cycles started by a timed-out wake-up (due by time, on "
                        "a sample that waited) [%]", 100 * result["timed_out_share"],
@@ -678,6 +714,11 @@ def rows(result: dict) -> list[Row]:
         out.append(Row("latency", "PC nodes raised, of 3 (asked "
                        f"{result.get('priority_asked', '?')}; read back at the goal's end)",
                        raised, "; ".join(f"{k}: {v}" for k, v in pc.items()), fmt=".0f"))
+        if "sim_cell" in used:
+            out.append(Row("latency", "sim_cell (the D71 and Net F/T stand-in) ran at (asked "
+                           f"{result.get('sim_priority_asked', 'off')})",
+                           float("normal" not in used["sim_cell"]), used["sim_cell"],
+                           fmt=".0f"))
     for name, wait in sorted(result.get("runqueue_wait", {}).items()):
         out.append(Row("latency", f"{name} run-queue wait in the goal [ms per s]",
                        wait["ms_per_s"], f"{wait['us_per_wake']:.0f} µs per wake-up, "
