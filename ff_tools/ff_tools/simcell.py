@@ -108,6 +108,9 @@ class Cell:
         self._wire_offset += len(chunk[:end].encode())
         for line in chunk[:end].splitlines():
             parts = line.split(maxsplit=2)
+            if len(parts) == 3 and parts[1] == "KA":
+                self._arrived(parts[2].split())
+                continue
             if len(parts) < 3 or parts[1] not in ("RX", "TX"):
                 continue
             fields = parts[2].split()
@@ -125,8 +128,23 @@ class Cell:
                     vec = np.radians(vec * 0.01)
                 self._tx[com].append((t, vec))
 
+    def _arrived(self, fields: list[str]) -> None:
+        # A KA line follows its packet's RX line: the kernel's receive time of the newest
+        # segment read with it, which is no earlier than the packet's arrival and no later than
+        # the emulator's read. The RX time is when the emulator's task got round to reading
+        # it (up to tens of ms late on a loaded machine); judged by it, a command the PC sent
+        # before a goal's end could read as after it.
+        if len(fields) != 4 or not self._rx or self._rx[-1][1] != int(fields[2]):
+            return
+        t, com = self._rx[-1]
+        self._rx[-1] = (min(t, float(fields[0])), com)
+
     def commands(self, since: float = -math.inf, coms=(1, 2, 3, 8)) -> list[tuple[float, int]]:
-        """Return (monotonic time, Com) of the motion commands the simulated D71 received."""
+        """Return (monotonic time, Com) of the motion commands the simulated D71 received.
+
+        The time is the packet's arrival in the kernel at the D71's socket where the wire log
+        has it (its ``KA`` line), else the emulator's read (``RX``).
+        """
         self._read_wire()
         return [(t, com) for t, com in self._rx if t > since and com in coms]
 
