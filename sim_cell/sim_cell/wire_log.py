@@ -2,7 +2,8 @@
 
 Both D71 backends (the Python emulator and ffcell.as under the AS interpreter) write it in
 the same format, ``<monotonic s> <RX|TX|EV> <packet or event>``, so fault tests and a
-person reading a run compare them line by line.
+person reading a run compare them line by line. The Python emulator adds a ``KA`` line after
+each RX line: the packet's kernel arrival at its socket (``d71_server.kernel_arrival``).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class WireLog:
             self._path = path
 
     def write(self, kind: str, text: str, at: float | None = None) -> None:
-        """Append one line: ``kind`` is RX, TX or EV; ``at``: the event's monotonic time [s]
+        """Append one line: ``kind`` is RX, TX, EV (or KA); ``at``: the event's monotonic time [s]
         when it was taken before the write (default: now)."""
         with self._lock:
             if self._file:
