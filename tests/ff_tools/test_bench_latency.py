@@ -239,3 +239,19 @@ def test_the_headline_is_the_kernels_arrival_at_the_d71_socket_when_sim_cell_log
     # Without KA lines the emulator's read is the headline, as before.
     assert summarize(cycle_parts(increments, rx, OFFSET, samples, netft, bridge))[
         "headline"] == "emulator_read"
+
+
+def test_sim_cells_priority_is_read_back_on_a_row_of_its_own():
+    cycles = [cycle(10**12 + i * 20 * MS) for i in range(10)]
+    summary = summarize(cycle_parts(*build(cycles)[:2], OFFSET, *build(cycles)[2:]))
+    result = {"cycles_requested": 10, "cycles_matched": 10, "p50_ms": 4.9, "p99_ms": 5.5,
+              "decide_p50_ms": 1.0, "decide_p99_ms": 1.0, "transit_p50_ms": 3.0,
+              "transit_p99_ms": 3.5, **summary, "priority_asked": "fifo:10",
+              "sim_priority_asked": "fifo:11",
+              "priority_used": {"ff_control": "SCHED_FIFO 10 (20 of 20 threads)",
+                                "sim_cell": "SCHED_FIFO 11 (20 of 20 threads)"}}
+    row = next(r for r in rows(result) if r.figure.startswith("sim_cell (the D71"))
+    assert row.measured == 1 and "asked fifo:11" in row.figure and "SCHED_FIFO 11" in row.target
+    result["priority_used"]["sim_cell"] = "normal (20 of 20 threads)"
+    row = next(r for r in rows(result) if r.figure.startswith("sim_cell (the D71"))
+    assert row.measured == 0
