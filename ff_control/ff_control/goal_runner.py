@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -122,6 +123,7 @@ class _Run:
         self.overtaken: list[MoveCall] = []  # released, not yet accepted by the bridge
         self.busy_drops = 0         # increments the controller dropped as busy (reply 4)
         self.old_samples = 0        # streaming cycles skipped: the newest sample too old
+        self.last_done_at = 0.0     # [s] monotonic: the newest end of a reaped increment
         self.contact_holds = 0      # holds of the contact law (touched, past the set point)
         self.contact_approach = False   # contact: the steps in flight were sent in free space
         self.contact_moving = False     # contact: steps are in flight (the sample watch)
@@ -166,6 +168,10 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         self._run_lock = threading.Lock()
         self._last_call: MoveCall | None = None
         self._obs_newest_ns: int | None = None
+        # Traced only (bench): the newest sample's (stamp, monotonic ns handed in) and the
+        # goal thread's last wake-up (monotonic ns, timed out).
+        self._sample_in: tuple[int | None, int] = (None, 0)
+        self._woke: tuple[int, bool] = (0, False)
 
     # -- inputs, from any thread ------------------------------------------------------------
 
@@ -192,6 +198,8 @@ class GoalRunner(StreamingMoves, WaitingMoves):
     def on_sample(self, wrench_in_base: np.ndarray) -> None:
         """Check one sample against the wrench limits and for a let-go at once (not at the
         next cycle)."""
+        if self.trace is not None:
+            self._sample_in = (self.averager.last_stamp_ns, time.monotonic_ns())
         run = self._run
         if run is None or run.ended is not None:
             return
