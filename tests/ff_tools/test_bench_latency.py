@@ -157,8 +157,11 @@ def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp
     for i, c in enumerate(cycles):
         sent, stamp, kind = c["increment"]
         callback = c["sample"][0]
+        # Cycles 0 and 1 could start 1.5 ms after their sample came in (the cycle period
+        # or the queue), 2 and 3 before it (the sample itself started them).
+        allowed = callback + MS // 10 + (3 * MS // 2 if i < 2 else -MS)
         t.increment_sent(stamp, kind, sent, (callback + MS // 10, callback + 2 * MS,
-                                             sent - MS // 2, sent + MS // 5, i % 2))
+                                             sent - MS // 2, sent + MS // 5, i % 2, allowed))
     t.close()
     increments = read_trace(path)
     assert increments == [c["increment"] for c in cycles]
@@ -177,8 +180,13 @@ def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp
     np.testing.assert_allclose(parts["decision_sample"] + parts["decision_wake"]
                                + parts["decision_compute"] + parts["decision_send"],
                                parts["decision"])
+    np.testing.assert_allclose(parts["decision_pacing"] * 1e3, [1.5, 1.5, 0, 0])
     summary = summarize(parts)
     assert summary["timed_out_share"] == pytest.approx(0.5)
+    assert summary["unpaced_cycles"] == 2
+    total_ms = parts["total"] * 1e3
+    assert summary["pc_own_p50_ms"] == pytest.approx(float(np.median(total_ms)) - 0.75)
+    assert summary["unpaced_p99_ms"] == pytest.approx(float(np.percentile(total_ms[2:], 99)))
     assert summary["gc_cycles_share"] == pytest.approx(0.25)
     assert gc_pause_ns(passes, inside + MS // 8, inside + MS) == MS // 8
     # Without stage columns (an older trace) the stages are nan, the rest still there.
@@ -231,3 +239,19 @@ def test_the_headline_is_the_kernels_arrival_at_the_d71_socket_when_sim_cell_log
     # Without KA lines the emulator's read is the headline, as before.
     assert summarize(cycle_parts(increments, rx, OFFSET, samples, netft, bridge))[
         "headline"] == "emulator_read"
+
+
+def test_sim_cells_priority_is_read_back_on_a_row_of_its_own():
+    cycles = [cycle(10**12 + i * 20 * MS) for i in range(10)]
+    summary = summarize(cycle_parts(*build(cycles)[:2], OFFSET, *build(cycles)[2:]))
+    result = {"cycles_requested": 10, "cycles_matched": 10, "p50_ms": 4.9, "p99_ms": 5.5,
+              "decide_p50_ms": 1.0, "decide_p99_ms": 1.0, "transit_p50_ms": 3.0,
+              "transit_p99_ms": 3.5, **summary, "priority_asked": "fifo:10",
+              "sim_priority_asked": "fifo:11",
+              "priority_used": {"ff_control": "SCHED_FIFO 10 (20 of 20 threads)",
+                                "sim_cell": "SCHED_FIFO 11 (20 of 20 threads)"}}
+    row = next(r for r in rows(result) if r.figure.startswith("sim_cell (the D71"))
+    assert row.measured == 1 and "asked fifo:11" in row.figure and "SCHED_FIFO 11" in row.target
+    result["priority_used"]["sim_cell"] = "normal (20 of 20 threads)"
+    row = next(r for r in rows(result) if r.figure.startswith("sim_cell (the D71"))
+    assert row.measured == 0
