@@ -112,6 +112,8 @@ class D71Controller:
         self._inbox: collections.deque[tuple[float, p.RawPacket]] = collections.deque()
         self._next_state = 0.0
         self._state_now = False
+        #: [s] robot clock time of the newest state pair sent: the past the PC has been told.
+        self._reported_at = -math.inf
         self._loop_next = 0.0
         self._loop_motion: Motion | None = None
 
@@ -156,10 +158,15 @@ class D71Controller:
 
     def hold(self, at: float | None = None) -> None:
         """Com 9 (and every end of a connection): queue emptied, loop off, stop now (or as
-        of ``at`` [s], the PC scan that took it: SimRobot.hold)."""
+        of ``at`` [s], the PC scan that took it: SimRobot.hold).
+
+        A hold is never dated before the newest state pair sent: the positions and the
+        completed ID the PC was told stay true (a late emulator is at most as late as its
+        last report, never rosier than the controller it stands in for).
+        """
         self.queue.hold()
         self._stop_loop()
-        self.robot.hold(at)
+        self.robot.hold(None if at is None else max(at, self._reported_at))
 
     # --- receive task -------------------------------------------------------------------
     def receive(self, raw: p.RawPacket, now: float, arrival: float | None = None
@@ -359,7 +366,9 @@ class D71Controller:
             out.append(b"garbage!" * 7 + b"\n" * 7)
         if self.faults["drop_state"]:
             return out
-        q = self.robot.joints() if at is None else self.robot.joints_at(at)
+        at = self.robot.now() if at is None else at
+        q = self.robot.joints_at(at)
+        self._reported_at = max(self._reported_at, at)
         pose = self.robot.controller_xyzoat(q)
         bits = self.robot.status_bits()
         done = session.last_completed_id

@@ -247,12 +247,46 @@ def test_a_hold_read_late_takes_effect_from_its_arrival_at_the_socket(scan, dece
     if not scan:
         np.testing.assert_allclose(cell.robot.joints(), read, atol=1e-12)
         # a stamp far older than the read (a stepped realtime clock) counts as 50 ms old
+        # (no state sent meanwhile: the states stopped 60 ms before the read)
         cell = Cell()
         cell.send(jrel(1, 60.0))
         cell.run(0.2)
+        cell.clock.t += 0.06
         before = cell.robot.joints_at(cell.clock.t - ARRIVAL_MAX_AGE)
         cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=cell.clock.t - 10.0)
         np.testing.assert_allclose(cell.robot.joints(), before, atol=1e-12)
+
+
+@pytest.mark.parametrize("scan, decel", [(0.0, 0.0), (0.016, 2.5)])
+def test_a_hold_read_late_never_rewrites_the_states_already_sent(scan, decel):
+    """States went out while the hold waited unread (its arrival 30 ms before the read):
+    the hold is dated no earlier than the newest of them, so no later state reports the arm
+    back along its motion, and a move reported complete stays complete."""
+    cell = Cell(scan_period=scan, state_rate=250.0)
+    cell.robot.set_hold_decel(decel)
+    cell.send(jrel(1, 60.0))
+    cell.run(0.2)                                     # moving
+    arrival = cell.clock.t
+    cell.run(0.03)                                    # states sent, the hold not yet read
+    reported = [s.values[0] for _, s in cell.states()]
+    cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=arrival)
+    cell.run(1.0)
+    after = [s.values[0] for _, s in cell.states()][len(reported):]
+    assert after and min(after) >= reported[-1] - 1e-12   # J1 moves +: never back
+    assert np.all(np.diff(reported + after) >= -1e-12)
+    # a move whose completion was reported before a late hold stays complete
+    cell = Cell(scan_period=scan, state_rate=250.0)
+    cell.robot.set_hold_decel(decel)
+    cell.send(jrel(1, 2.0))
+    arrival = cell.clock.t
+    cell.run(0.5)
+    done = cell.completed_at(1)
+    assert done is not None
+    target = cell.robot.joints()
+    cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=arrival)
+    cell.run(0.1)
+    np.testing.assert_allclose(cell.robot.joints(), target, atol=1e-12)
+    assert all(s.id == 1 for t, s in cell.states() if t >= done)
 
 
 def test_the_watchdog_ends_the_session_with_a_held_state_and_drops_the_queue():
