@@ -398,6 +398,32 @@ class GoalRunner(StreamingMoves, WaitingMoves):
 
     # -- the end ----------------------------------------------------------------------------
 
+    def _hold_late_arrivals(self, pending: list[MoveCall], held_at: float, why: str,
+                            deadline: float) -> None:
+        """Hold again at once for each move the bridge accepts after the end's hold (sent at
+        ``held_at`` [s, monotonic]), then wait until all have ended, up to ``deadline`` [s,
+        the runner's clock].
+
+        A call's callbacks run when it is accepted and when it ends (:class:`MoveCall`, from
+        the executor's thread): each wakes this wait to look again.
+        """
+        changed = threading.Event()
+        for call in pending:
+            call.add_done_callback(changed.set)
+        held: set[int] = set()
+        while True:
+            late = [c for c in pending if c.accepted_at >= held_at and id(c) not in held]
+            if late:
+                held.update(id(c) for c in late)
+                self.mover.hold(f"{why}: a move reached the bridge after the hold")
+            if all(c.event.is_set() for c in pending):
+                return
+            left = deadline - self.clock.monotonic()
+            if left <= 0.0:
+                return
+            changed.wait(min(left, POLL))
+            changed.clear()
+
     def _finish(self, run: _Run, ended: LoopEnded) -> Outcome:
         reason = Reason(ended.reason)
         calls = [f[0] for f in run.flight]
@@ -407,14 +433,16 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         # A duration end holds too when increments are still in flight: streamed ones would
         # otherwise run on after the goal ended (up to two on the controller).
         if reason in HOLD_REASONS or pending:
+            held_at = time.monotonic()  # MoveCall.accepted_at's clock
             self.mover.hold(reason.name.lower())
             # A move sent just before the end may reach the bridge after that hold (the goal
-            # and the hold travel on different channels): hold again once it is done.
+            # and the hold travel on different channels) and run in full: hold again as soon
+            # as every such move has been accepted (or has ended), and once more when all
+            # have ended.
             pending = [c for c in pending if not c.event.is_set()]
             if pending:
                 deadline = self.clock.monotonic() + self._config.move_timeout + 1.0
-                for call in pending:
-                    call.event.wait(max(0.0, deadline - self.clock.monotonic()))
+                self._hold_late_arrivals(pending, held_at, reason.name.lower(), deadline)
                 self.mover.hold(f"{reason.name.lower()}, after the last move")
         outcome = Outcome(reason, ended.message, run.loop.cycles, run.loop.last_error.copy(),
                           run.release_holds, run.busy_drops)
@@ -427,3 +455,4 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         else:
             self.log.warning(text)
         return outcome
+

@@ -487,3 +487,26 @@ def test_a_traced_increment_carries_its_stages_in_order(tmp_path):
     # Each later cycle came due a cycle period after the wake-up of the one before.
     for before, after in zip(rows, rows[1:], strict=False):
         assert after[8] - before[4] >= 50_000_000
+
+
+def test_an_increment_that_reaches_the_bridge_after_the_end_hold_is_held_at_once():
+    """Review (session 6): at a goal's end a Move still on its way overtook by the hold
+    used to run in full (up to max_step_linear), held only after its result; now the
+    runner holds again as soon as the bridge accepts it, before it can complete."""
+    runner, mover, averager = streaming(behaviour="pending", move_timeout=5.0)
+    with pushed(runner, averager, 20.0) as (_, run):
+        wait_for(lambda: mover.calls)
+        late = mover.calls[-1]                      # still on its way to the bridge
+        run.handle.cancel = True
+        wait_for(lambda: "hold" in mover.kinds())
+        time.sleep(0.05)
+        assert mover.kinds().count("hold") == 1 and not late.event.is_set()
+        late.accepted()                             # reaches the bridge after the hold
+        wait_for(lambda: mover.kinds().count("hold") == 2)
+        assert "after the hold" in mover.events[-1][1]
+        assert run.outcome is None                  # the goal waits for its result
+        for call in mover.pending():
+            mover.complete(call)
+        outcome = run.result()
+    assert outcome.reason == Reason.CANCELLED
+    assert mover.kinds()[-1] == "hold" and "after the last move" in mover.events[-1][1]
