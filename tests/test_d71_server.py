@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from kawasaki_bridge import protocol as p
+from sim_cell import d71_motion
 from sim_cell.d71_config import D71Config, validate_parameters
 from sim_cell.d71_server import D71Emulator
 from sim_cell.errors import SimCellError
@@ -441,10 +442,20 @@ def test_parameter_validation_names_value_and_limit():
         validate_parameters({"host": "0.0.0.0"})
 
 
-def test_a_long_path_is_checked_while_states_flow_and_heartbeats_are_read(peer, emulator):
+def test_a_long_path_is_checked_while_states_flow_and_heartbeats_are_read(peer, emulator,
+                                                                         monkeypatch):
     # Planning a 0.93 m linear path (400 inverse kinematics solutions) takes 0.2-0.6 s: the
     # check runs in a task of its own, so the state pairs go on meanwhile and the watchdog
-    # keeps seeing the heartbeats (it ended the link when the check blocked both).
+    # keeps seeing the heartbeats (it ended the link when the check blocked both). The
+    # check is made to last 0.3 s more, so that the state pairs it must not stop are many
+    # whatever this machine's speed (a fast plan alone let only 2 through before the reply).
+    plan = d71_motion.plan
+
+    def slow_plan(*args):
+        time.sleep(0.3)
+        return plan(*args)
+
+    monkeypatch.setattr(d71_motion, "plan", slow_plan)
     far = p.MoveFlangeRelative(7, (0.0003, -0.3487, -0.8614, 0.0, 0.0, 0.0))
     peer.packets.clear()
     peer.send(far.pack())

@@ -690,3 +690,40 @@ def test_single_task_io_option_serves_from_ff_recv_alone(tmp_path: Path):
         client.close()
         d71.stop()
     assert not d71.errors, d71.errors
+
+
+def test_the_as_backend_logs_each_packets_kernel_arrival_not_its_read_time(emulator, peer,
+                                                                          monkeypatch):
+    """ffcell.as's TCP_RECV reads a packet 0.1 s after it reached the socket (its wait held
+    off, as a loaded machine's scheduler can): the KA line after its RX line carries the
+    kernel's arrival, inside the peer's send, as the Python emulator's does."""
+    from sim_cell.as_lang import tcp as as_tcp
+
+    held = {"on": False}
+    wait = as_tcp._wait
+
+    def late_wait(sock, timeout, stop, write):
+        ready = wait(sock, timeout, stop, write)
+        if ready and not write and held["on"]:
+            held["on"] = False
+            time.sleep(0.1)
+        return ready
+
+    monkeypatch.setattr(as_tcp, "_wait", late_wait)
+    peer.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    peer.pump(0.2)        # heartbeats read: TCP_RECV's wait in progress is the patched one
+    held["on"] = True
+    before = time.monotonic()
+    peer.send(p.MoveJointsRelative(7, (0.01,) + (0.0,) * 5).pack())
+    after = time.monotonic()
+    # Nothing more sent until it is read: a heartbeat queued behind it may be merged into
+    # its segment by the kernel, which then keeps the later stamp (the KA line's last field)
+    time.sleep(0.15)
+    assert peer.reply(7) == p.Reply.OK
+    lines = [ln.split() for ln in Path(emulator.wire_log.path).read_text().splitlines()]
+    at = next(i for i, ln in enumerate(lines) if ln[1] == "RX" and ln[2:4] == ["000007",
+                                                                               "000003"])
+    rx, ka = lines[at], lines[at + 1]
+    assert ka[1] == "KA" and ka[3:5] == ["000007", "000003"] and ka[5] == "0"
+    assert before - 1e-3 <= float(ka[2]) <= after + 1e-3
+    assert float(rx[0]) >= after + 0.09

@@ -321,7 +321,13 @@ class _Link:
         self.d71 = d71
         self._rx: dict[int, bytes] = {}
 
-    def rx(self, sid: int, data: bytes) -> bytes:
+    def rx(self, sid: int, data: bytes, arrival: float | None = None, queued: int = 0
+           ) -> bytes:
+        """Log the whole packets in ``data``; ``arrival``: the kernel's receive time of its
+        newest segment [monotonic s] (None: unknown), ``queued``: bytes still unread in the
+        socket. Each packet's RX line is followed by a KA line, as the Python emulator's:
+        ``<t> KA <arrival> <id> <com> <bytes behind>`` (behind > 0: the stamp may be a later
+        segment's, merged by the kernel: late, never early)."""
         faults, log_ = self.d71.faults, self.d71.wire_log
         if faults["freeze"]:
             return b""
@@ -330,7 +336,10 @@ class _Link:
             chunk, buf = buf[:PACKET_SIZE], buf[PACKET_SIZE:]
             try:
                 self.d71.received.append(RawPacket.unpack(chunk))
-                log_.write("RX", chunk.decode("ascii"))
+                text = chunk.decode("ascii")
+                log_.write("RX", text)
+                if arrival is not None:
+                    log_.write("KA", f"{arrival:.6f} {text[:13]} {len(buf) + queued}")
             except ProtocolError as err:
                 log_.write("EV", f"protocol error: {err}")
         self._rx[sid] = buf

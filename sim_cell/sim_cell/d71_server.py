@@ -23,17 +23,15 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import fcntl
 import logging
 import select
 import socket
-import struct
-import termios
 import threading
 import time
 from dataclasses import replace
 
 from kawasaki_bridge import protocol as p
+from sim_cell import arrival as arrival_stamp
 from sim_cell import d71_motion
 from sim_cell.d71_config import D71Config, validate_config
 from sim_cell.d71_controller import D71Controller, Session
@@ -45,38 +43,6 @@ from sim_cell.wire_log import WireLog
 log = logging.getLogger(__name__)
 
 TICK_MAX = 0.01  # [s] the tick task looks at least this often
-#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; not in Python's socket module): recvmsg then
-#: carries the kernel's receive time of the newest segment read (CLOCK_REALTIME timespec).
-SO_TIMESTAMPNS = 35
-_TIMESPEC = struct.Struct("@qq")
-
-
-_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
-
-
-def kernel_arrival(ancillary: list[tuple[int, int, bytes]]) -> float | None:
-    """The kernel's receive time [monotonic s] in a recvmsg's ancillary data (the
-    SCM_TIMESTAMPNS of the newest segment read), or None without one.
-
-    It is what a packet capture on the PC's loopback would show: the segment reaching the
-    D71's socket, independent of when this emulator's receive task woke to read it (on a
-    real cell the D71 is hardware of its own). The realtime stamp is moved onto the
-    monotonic clock of the wire log with the clocks' present offset.
-    """
-    for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
-            sec, nsec = _TIMESPEC.unpack_from(data)
-            offset_ns = time.time_ns() - time.monotonic_ns()
-            return (sec * 1_000_000_000 + nsec - offset_ns) * 1e-9
-    return None
-
-
-def _queued(sock: socket.socket) -> int:
-    """Bytes received by the kernel and not yet read (SIOCINQ; 0 if it cannot say)."""
-    try:
-        return struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0" * 4))[0]
-    except OSError:
-        return 0
 
 
 class _Connection:
@@ -254,8 +220,7 @@ class D71Emulator:
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with contextlib.suppress(OSError):  # a kernel without it: no KA lines
-                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            arrival_stamp.enable(sock)  # each packet's KA line
             sock.settimeout(1.0)
             self.connections += 1
             self.wire_log.write("EV", f"connect {addr[0]}:{addr[1]}")
@@ -277,15 +242,15 @@ class D71Emulator:
                 ready, _, _ = select.select([conn.sock], [], [], 0.1)
                 if not ready or self.faults["stall"]:
                     continue
-                data, ancillary, _flags, _addr = conn.sock.recvmsg(4096, _ANCILLARY)
+                data, ancillary, _flags, _addr = conn.sock.recvmsg(4096, arrival_stamp.ANCILLARY)
             except (OSError, ValueError):
                 break
             # The kernel's stamp is of the newest segment read, and segments queued unread
             # may have been merged into one, keeping the newer stamp (tcp_try_coalesce):
             # it is a packet's own arrival only with no byte behind it, in this read or
             # still queued; else an upper bound (the KA line says how many bytes).
-            arrival = kernel_arrival(ancillary)
-            queued = _queued(conn.sock) if arrival is not None else 0
+            arrival = arrival_stamp.kernel_arrival(ancillary)
+            queued = arrival_stamp.queued(conn.sock) if arrival is not None else 0
             if not data:
                 self._close(conn, "client closed")
                 return

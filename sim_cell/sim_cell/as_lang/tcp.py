@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from sim_cell import arrival as arrival_stamp
 from sim_cell.as_lang import ast as A
 from sim_cell.as_lang.access import element_after
 from sim_cell.as_lang.builtins import as_int, check_string
@@ -57,7 +58,9 @@ class TcpStack:
     def __init__(self, host: str = "127.0.0.1", port_map: dict[int, int] | None = None,
                  recv_max_elements: int = 4, tap=None) -> None:
         self.host = host
-        self.tap = tap  # optional: tap.rx(sid, bytes) -> bytes, tap.tx(sid, bytes) -> bytes
+        # optional: tap.rx(sid, bytes, arrival [monotonic s] | None, bytes still queued) -> bytes,
+        # tap.tx(sid, bytes) -> bytes
+        self.tap = tap
         self.port_map = dict(port_map or {})
         self.recv_max_elements = recv_max_elements
         self._listeners: dict[int, socket.socket] = {}
@@ -106,6 +109,7 @@ class TcpStack:
             return E_TIMEOUT, None
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        arrival_stamp.enable(conn)  # the tap's KA lines
         with self._lock:
             sid = self._next_id
             self._next_id += 1
@@ -136,7 +140,8 @@ class TcpStack:
         if not _wait(conn, timeout, stop, write=False):
             return E_TIMEOUT, []
         try:
-            data = conn.recv(max_length * self.recv_max_elements)
+            data, ancillary, _flags, _addr = conn.recvmsg(max_length * self.recv_max_elements,
+                                                          arrival_stamp.ANCILLARY)
         except BlockingIOError:
             return E_TIMEOUT, []
         except OSError:
@@ -144,7 +149,9 @@ class TcpStack:
         if not data:
             return E_CLOSED, []
         if self.tap is not None:
-            data = self.tap.rx(sid, data)
+            arrival = arrival_stamp.kernel_arrival(ancillary)
+            behind = arrival_stamp.queued(conn) if arrival is not None else 0
+            data = self.tap.rx(sid, data, arrival, behind)
             if not data:
                 return E_TIMEOUT, []
         text = data.decode("latin-1")
