@@ -21,7 +21,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -168,9 +167,10 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         self._run_lock = threading.Lock()
         self._last_call: MoveCall | None = None
         self._obs_newest_ns: int | None = None
-        # Traced only (bench): the newest sample's (stamp, monotonic ns handed in) and the
-        # goal thread's last wake-up (monotonic ns, timed out).
-        self._sample_in: tuple[int | None, int] = (None, 0)
+        # The newest sample's (stamp [ns], monotonic [s] handed in: a streamed cycle starts
+        # on a sample that came in once it could start) and, for the trace, the goal
+        # thread's last wake-up (monotonic ns, timed out).
+        self._sample_in: tuple[int | None, float] = (None, -math.inf)
         self._woke: tuple[int, bool] = (0, False)
 
     # -- inputs, from any thread ------------------------------------------------------------
@@ -198,8 +198,7 @@ class GoalRunner(StreamingMoves, WaitingMoves):
     def on_sample(self, wrench_in_base: np.ndarray) -> None:
         """Check one sample against the wrench limits and for a let-go at once (not at the
         next cycle)."""
-        if self.trace is not None:
-            self._sample_in = (self.averager.last_stamp_ns, time.monotonic_ns())
+        self._sample_in = (self.averager.last_stamp_ns, self.clock.monotonic())
         run = self._run
         if run is None or run.ended is not None:
             return

@@ -38,6 +38,12 @@ DEADLINE_SLACK = 0.001  # [s] woken this long after a deadline: past it, not jus
 #: contact showed.
 MAX_SAMPLE_AGE = 0.05
 FAILURE_GRACE = 0.3  # [s] a failed move waits this long for the status to say "lost"
+#: [s] A streamed cycle that may start (its period passed, room in the queue) starts on the
+#: next sample's arrival, so the increment acts on the newest world state, not on a sample
+#: that aged while the cycle waited (62 % of the cycles came due by time, on a sample up to
+#: a period old, and in a gap of the sensor stream much older); it waits at most this long
+#: (2 sample periods at the 500 Hz publish rate), then takes the newest it has.
+NEXT_SAMPLE_WAIT = 0.004
 #: The release watch's check-and-hold, taken by the sample thread and the goal thread.
 _RELEASE_LOCK = threading.Lock()
 
@@ -59,10 +65,11 @@ class StreamingMoves:
                                float(self._config.move_timeout))
         if self.trace is not None:      # after the send: the write is not in the cycle
             stamp = self._obs_newest_ns or 0
-            seen, seen_ns = self._sample_in
+            seen, seen_at = self._sample_in
             woke, timed_out = self._woke
             self.trace.increment_sent(stamp, increment.kind, sent_ns, (
-                seen_ns if seen == stamp else 0, woke, computed_ns, time.monotonic_ns(),
+                int(seen_at * 1e9) if seen == stamp else 0, woke, computed_ns,
+                time.monotonic_ns(),
                 int(timed_out), allowed_ns))
         self.log.debug(f"move #{self.moves_sent}: kind {increment.kind} "
                        f"{np.round(increment.target, 6).tolist()}")
@@ -179,6 +186,9 @@ class StreamingMoves:
         # [s] monotonic since when the queue has had room (the trace's "allowed"): the end
         # of the increment that made it, when it was full before.
         room_since = -math.inf
+        # [s] monotonic since when the goal thread has seen that the cycle may start (due,
+        # room, the window full): it then waits for a sample that came in after that.
+        pending_since = math.nan
         while True:
             now_obs = self._observation(run)     # once per wake: every sample wakes it
             ended = self._pending_end(run, now_obs) or self._reap(run)
@@ -194,9 +204,24 @@ class StreamingMoves:
             elif math.isnan(room_since):
                 room_since = run.last_done_at or now
             newest = self.averager.window_newest_ns
-            if room and now >= next_cycle and self.averager.full and newest != used:
-                # Each increment on a window with at least one sample the last one lacked.
-                allowed_ns = int(max(next_cycle, room_since) * 1e9)
+            may_start = room and now >= next_cycle and self.averager.full
+            allowed = max(next_cycle, room_since)   # when the cycle could first start
+            if not may_start:
+                pending_since = math.nan
+            elif math.isnan(pending_since):
+                pending_since = now
+            # The newest sample came in since the cycle could start, or it is so new that
+            # the sample thread (which wakes this one in the average's add) has not yet
+            # handed it to on_sample.
+            seen, seen_at = self._sample_in
+            fresh = seen != newest or seen_at >= allowed
+            if may_start and newest != used and (
+                    fresh or now - pending_since >= NEXT_SAMPLE_WAIT):
+                # Each increment on a window with at least one sample the last one lacked:
+                # the first sample that came in since the cycle could start or, past the
+                # wait for it, the newest.
+                pending_since = math.nan
+                allowed_ns = int(allowed * 1e9)
                 next_cycle, used = now + self._config.cycle_period, newest
                 holds = run.release_holds
                 self._apply_staged(loop)
@@ -237,7 +262,10 @@ class StreamingMoves:
             if every_sample and self.averager.window_newest_ns != newest:
                 continue        # it came in meanwhile (before notify was set)
             if every_sample:
-                self._wait_wake(run, POLL)
+                wait = POLL
+                if may_start:   # the next sample starts the cycle, or the wait's end does
+                    wait = min(POLL, max(0.0, pending_since + NEXT_SAMPLE_WAIT - now))
+                self._wait_wake(run, wait)
                 continue
             # Nothing to poll for: sleep to the first deadline, or to the cycle when there
             # is room for it (with the queue full only a move's end makes room).

@@ -464,8 +464,8 @@ def test_an_increment_computed_across_a_release_hold_is_never_sent(monkeypatch):
 
 def test_a_traced_increment_carries_its_stages_in_order(tmp_path):
     """The bench's decision stages: sample in, the goal thread's wake, computed, send
-    called and returned, and when the cycle could first start; with a 50 ms cycle period
-    the cycles come due by time (a timed-out wake-up on a sample that waited)."""
+    called and returned, and when the cycle could first start (its period passed, room in
+    the queue)."""
     from ff_control.trace import IncrementTrace
 
     runner, mover, averager = streaming(cycle_period=0.05)
@@ -483,7 +483,45 @@ def test_a_traced_increment_carries_its_stages_in_order(tmp_path):
         assert 0 < woke <= computed <= sent <= returned
         assert seen == 0 or seen <= sent
         assert 0 < allowed <= woke         # the cycle could start (due, room) before it did
-    assert any(r[3] for r in rows) and any(r[7] == 1 for r in rows)
+    assert any(r[3] for r in rows)
     # Each later cycle came due a cycle period after the wake-up of the one before.
     for before, after in zip(rows, rows[1:], strict=False):
         assert after[8] - before[4] >= 50_000_000
+
+
+def test_a_streamed_cycle_that_comes_due_starts_on_the_next_sample(monkeypatch, tmp_path):
+    """A cycle that comes due by time acts on the first sample that came in after that
+    (NEXT_SAMPLE_WAIT, here long), not on the newest one, which aged while it waited: the
+    old timer start sent it on sample A, 15 ms before B came in."""
+    from ff_control import streaming as streaming_module
+    from ff_control.trace import IncrementTrace
+
+    monkeypatch.setattr(streaming_module, "NEXT_SAMPLE_WAIT", 5.0, raising=False)
+    runner, mover, averager = streaming(cycle_period=0.04, average_samples=1,
+                                        sensor_timeout=1.0)
+    runner.trace = IncrementTrace(str(tmp_path / "inc.trace"))
+    wrench = np.array([20.0, 0, 0, 0, 0, 0])
+
+    def sample() -> int:
+        stamp = time.time_ns()
+        averager.add(stamp, wrench.copy(), np.zeros(6))
+        runner.on_sample(wrench.copy())
+        return stamp
+
+    with Sensor(averager, runner) as sensor:
+        sensor.sampling = False                 # statuses only: the samples are fed here
+        run = Running(runner, POSITION)
+        wait_for(lambda: sample() and len(mover.calls) >= 1)    # once the goal took one
+        first_sent = time.monotonic()
+        stamp_a = sample()                      # before the next cycle is due
+        time.sleep(max(0.0, first_sent + 0.055 - time.monotonic()))
+        stamp_b = sample()                      # 15 ms after it came due
+        wait_for(lambda: len(mover.calls) >= 2)
+        run.handle.cancel = True
+        for _ in range(3):
+            sample()
+        assert run.result().reason == Reason.CANCELLED
+    runner.trace.close()
+    stamps = [int(line.split()[1]) for line in
+              (tmp_path / "inc.trace").read_text().splitlines()]
+    assert stamps[1] == stamp_b and stamps[1] != stamp_a
