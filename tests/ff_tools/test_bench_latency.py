@@ -226,14 +226,16 @@ def test_the_headline_is_the_kernels_arrival_at_the_d71_socket_when_sim_cell_log
     assert summary["headline"] == "d71_arrival"
     # The slow cycles' time went to the emulator's read: not the headline's, whose slowest
     # cycles the action hop (2 ms) leads.
-    assert summary["dominant"] == "action" and summary["d71_p99_ms"] < 5.0
+    assert summary["dominant"] == "action" and summary["d71_from_arrival_p99_ms"] < 5.0
+    assert summary["headline_from"] == "record_arrival"
     result = {"cycles_requested": 203, "cycles_matched": 203, "p50_ms": 5.0,
               "p99_ms": float(np.percentile(parts["total"], 99)) * 1e3,
               "decide_p50_ms": 1.0, "decide_p99_ms": 1.0, "transit_p50_ms": 3.0,
               "transit_p99_ms": 11.0, **summary}
     table = rows(result)
     headline = next(r for r in table if "p99 [ms]" in r.figure and "kernel arrival" in r.figure)
-    assert headline.ok is True and headline.measured == pytest.approx(summary["d71_p99_ms"])
+    assert headline.ok is True and headline.figure.startswith("record arrival at netft_node")
+    assert headline.measured == pytest.approx(summary["d71_from_arrival_p99_ms"])
     read = next(r for r in table if "p99 [ms]" in r.figure and "read by the D71" in r.figure)
     assert read.ok is None and read.measured > 8.0 and "not the headline" in read.target
     # Without KA lines the emulator's read is the headline, as before.

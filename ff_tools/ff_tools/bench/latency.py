@@ -327,8 +327,13 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
     # wake-up to read is not the PC's), else the emulator's read (an upper bound).
     d71 = parts.get("d71")
     on_wire = d71 is not None and len(d71) > 0 and bool(np.isfinite(d71).all())
-    total = d71 if on_wire else parts["total"]
+    # It starts at the record's arrival at netft_node (the issue's definition) where
+    # netft_node traced it, else at its read.
+    arrived = parts.get("d71_from_arrival")
+    from_arrival = on_wire and arrived is not None and bool(np.isfinite(arrived).all())
+    total = arrived if from_arrival else d71 if on_wire else parts["total"]
     out = {"headline": "d71_arrival" if on_wire else "emulator_read",
+           "headline_from": "record_arrival" if from_arrival else "record_read",
            "from_arrival_p50_ms": pct(parts["from_arrival"], 50),
            "from_arrival_p99_ms": pct(parts["from_arrival"], 99)}
     for key in ("wire", "wire_from_arrival", "d71", "d71_from_arrival"):
@@ -613,7 +618,9 @@ def rows(result: dict) -> list[Row]:
     if result["cycles_requested"] > n:
         n = f"{n} of {result['cycles_requested']}"
     on_wire = result.get("headline") == "d71_arrival"
-    p99 = result["d71_p99_ms"] if on_wire else result["p99_ms"]
+    from_arrival = on_wire and result.get("headline_from") == "record_arrival"
+    head = "d71_from_arrival" if from_arrival else "d71"
+    p99 = result[f"{head}_p99_ms"] if on_wire else result["p99_ms"]
     ok = p99 <= TARGET_P99_MS
     target = f"<= {TARGET_P99_MS:g} ms"
     if not ok and np.isfinite(p99):
@@ -636,17 +643,19 @@ def rows(result: dict) -> list[Row]:
         # The headline: the packet's arrival at the D71's socket as the kernel stamped it
         # (SO_TIMESTAMPNS; what a capture of the wire shows). A real D71 is hardware of its
         # own: sim_cell's wake-up to read the packet is not the PC's latency.
-        m = result["d71_cycles"]
+        # It starts at the record's arrival at netft_node (the issue's definition).
+        m = result[f"{head}_cycles"]
+        start = "record arrival at netft_node" if from_arrival else "record read by netft_node"
+        other, other_key = (("record read by netft_node", "d71") if from_arrival else
+                            ("record arrival at netft_node", "d71_from_arrival"))
         out = [
-            Row("latency", f"record read by netft_node -> motion packet at the D71's socket "
-                f"(kernel arrival, the headline), p50 [ms] ({m} cycles)",
-                result["d71_p50_ms"], fmt=".2f"),
-            Row("latency", f"record read by netft_node -> motion packet at the D71's socket "
-                f"(kernel arrival, the headline), p99 [ms] ({m} cycles)", p99, target, ok,
-                fmt=".2f"),
-            Row("latency", "record arrival at netft_node -> motion packet at the D71's socket "
-                "(kernel arrival), p50/p99 [ms]", result["d71_from_arrival_p50_ms"],
-                f"p99 {result['d71_from_arrival_p99_ms']:.2f}", fmt=".2f"),
+            Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
+                f"the headline), p50 [ms] ({m} cycles)", result[f"{head}_p50_ms"], fmt=".2f"),
+            Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
+                f"the headline), p99 [ms] ({m} cycles)", p99, target, ok, fmt=".2f"),
+            Row("latency", f"{other} -> motion packet at the D71's socket (kernel arrival), "
+                f"p50/p99 [ms]", result[f"{other_key}_p50_ms"],
+                f"p99 {result[f'{other_key}_p99_ms']:.2f}", fmt=".2f"),
             *read,
             Row("latency", "  motion packets with bytes queued behind them at the read "
                 "(their kernel stamp may be a later segment's: late, never early)",
@@ -683,8 +692,9 @@ def rows(result: dict) -> list[Row]:
     if np.isfinite(result.get("pc_own_p99_ms", float("nan"))):
         what = "motion packet at the D71's socket" if on_wire else "move read by the emulator"
         out += [
-            Row("latency", f"  the headline less the sample's wait for the cycle period or "
-                f"queue room (the PC's own: record read -> {what}), p50/p99 [ms]",
+            Row("latency", f"  the headline less the sample's wait until ff_control saw the "
+                f"cycle allowed (period, queue room: that wait holds the move result's hop, so "
+                f"a lower bound of the PC's part; -> {what}), p50/p99 [ms]",
                 result["pc_own_p50_ms"], f"p99 {result['pc_own_p99_ms']:.2f}", fmt=".2f"),
             Row("latency", "  the headline over the cycles whose sample waited for neither, "
                 f"p50/p99 [ms] ({result['unpaced_cycles']} cycles)", result["unpaced_p50_ms"],
