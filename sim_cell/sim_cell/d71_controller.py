@@ -42,6 +42,9 @@ log = logging.getLogger(__name__)
 
 MECH_SPEED_MAX_MM_S = 8000
 IDLE_POLL = 0.5  # [s] longest time between two steps when nothing is due
+#: [s] A packet's arrival stamp (the kernel's, moved from the realtime clock) counts at most
+#: this long before the emulator read it: beyond, it is the stamp that is off.
+ARRIVAL_MAX_AGE = 0.05
 
 
 @dataclass
@@ -70,10 +73,14 @@ class Output:
     Attributes:
         packets: packets (or raw bytes: fault garbage_state) for the current connection.
         close: non-empty: end the connection after sending ``packets``, for this reason.
+        state_at: the robot clock time [s] the state pair among ``packets`` was read at
+            (None: no state pair); the wire log stamps the pair with it, not with its write
+            after the send (which a busy emulator makes up to milliseconds later).
     """
 
     packets: list[p.Packet | bytes] = field(default_factory=list)
     close: str = ""
+    state_at: float | None = None
 
 
 class D71Controller:
@@ -147,32 +154,46 @@ class D71Controller:
         """True while a motion runs or waits, or the controller-side loop is on."""
         return self.queue.busy or self.loop.running
 
-    def hold(self) -> None:
-        """Com 9 (and every end of a connection): queue emptied, loop off, stop now."""
+    def hold(self, at: float | None = None) -> None:
+        """Com 9 (and every end of a connection): queue emptied, loop off, stop now (or as
+        of ``at`` [s], the PC scan that took it: SimRobot.hold)."""
         self.queue.hold()
         self._stop_loop()
-        self.robot.hold()
+        self.robot.hold(at)
 
     # --- receive task -------------------------------------------------------------------
-    def receive(self, raw: p.RawPacket, now: float) -> list[p.Packet]:
-        """A packet arrived at ``now`` [s]; return the replies to send at once (none when
-        it waits for the next PC scan: then :meth:`step` answers it)."""
+    def receive(self, raw: p.RawPacket, now: float, arrival: float | None = None
+                ) -> list[p.Packet]:
+        """A packet was read at ``now`` [s]; return the replies to send at once (none when
+        it waits for the next PC scan: then :meth:`step` answers it).
+
+        ``arrival``: when it reached the controller's socket [s] (the kernel's stamp), if
+        known. The receive task's scan is counted from then, and a hold takes effect as of
+        that scan (at the arrival with no scan): the emulator's own late read (its thread
+        waiting for a core the PC's nodes share with it) is no controller's delay. Other
+        commands are taken when read, as before.
+        """
         session = self.session
         if session is None or not session.open:
             return []
         session.last_rx = now  # the watchdog counts whole packets, heartbeats included
         if raw.com == p.Com.HEARTBEAT:
             return []
+        # (never from after the read, nor from longer ago than a stepped clock could make it)
+        came = now if arrival is None else min(max(arrival, now - ARRIVAL_MAX_AGE), now)
         scan = self.config.scan_period
         if scan > 0:
-            taken = math.ceil(now / scan - 1e-9) * scan  # the receive task's next scan
+            taken = math.ceil(came / scan - 1e-9) * scan  # the receive task's next scan
             if taken > now or self._inbox:
                 self._inbox.append((taken, raw))
                 return []
-        return self._take(session, raw, now)
+            return self._take(session, raw, now, taken)
+        return self._take(session, raw, now, came)
 
-    def _take(self, session: Session, raw: p.RawPacket, now: float) -> list[p.Packet]:
-        """The receive task takes ``raw`` at ``now`` [s]; return its reply (if any)."""
+    def _take(self, session: Session, raw: p.RawPacket, now: float,
+              scan: float | None = None) -> list[p.Packet]:
+        """The receive task takes ``raw`` at ``now`` [s] (its PC scan was due at ``scan``
+        [s], default now); return its reply (if any)."""
         try:
             if raw.com not in p.PACKET_TYPES or raw.com >= p.Com.POSE_STATE:
                 raise p.UnknownCommandError(f"unknown Com {raw.com}")
@@ -187,7 +208,7 @@ class D71Controller:
             return [_reply(raw.id, p.Reply.STALE)]
         if p.Com(raw.com) in p.MOTION_COMS:
             return self._accept(session, cmd, now)
-        return [_reply(raw.id, self._immediate(cmd, now))]
+        return [_reply(raw.id, self._immediate(cmd, now, scan))]
 
     def _accept(self, session: Session, cmd: p.Packet, now: float) -> list[p.Packet]:
         """Take a motion command for the robot program's check, or refuse it at once."""
@@ -237,10 +258,11 @@ class D71Controller:
         session.last_id = cmd_id
         return True
 
-    def _immediate(self, cmd: p.Packet, now: float) -> p.Reply:
-        """Commands the receive task applies at once (AS: global variables)."""
+    def _immediate(self, cmd: p.Packet, now: float, scan: float | None = None) -> p.Reply:
+        """Commands the receive task applies at once (AS: global variables); a hold as of
+        its ``scan`` [s]."""
         if isinstance(cmd, p.Hold):
-            self.hold()
+            self.hold(scan)
             return p.Reply.OK
         if isinstance(cmd, p.ControllerWrench):
             self.loop.set_wrench(cmd.values, now)
@@ -290,7 +312,10 @@ class D71Controller:
             self._watchdog(session, now, out)
             return out
         while self._inbox and self._inbox[0][0] <= now + 1e-9 and self.session is session:
-            out.packets += self._take(session, self._inbox.popleft()[1], now)
+            # Taken at its scan: a hold brakes from then, even when this thread comes late
+            # (a busy emulator: seen 9 ms at load 3, the flange at 129 mm/s meanwhile).
+            scan, raw = self._inbox.popleft()
+            out.packets += self._take(session, raw, now, scan)
         if self.inline_planning:
             out.packets += self._check_inline(now)
         try:
@@ -305,7 +330,8 @@ class D71Controller:
                 self._next_state = now
             if now >= self._next_state:
                 self._next_state = max(self._next_state + 1.0 / self.config.state_rate, now)
-                out.packets += self.state_packets(session)
+                out.packets += self.state_packets(session, now)
+                out.state_at = now
         return out
 
     def next_deadline(self, now: float) -> float:
@@ -324,14 +350,16 @@ class D71Controller:
                        else self._loop_next)
         return min(due)
 
-    def state_packets(self, session: Session) -> list[p.Packet | bytes]:
-        """The state pair (Com 20, 21) as the state task sends it now (faults applied)."""
+    def state_packets(self, session: Session, at: float | None = None
+                      ) -> list[p.Packet | bytes]:
+        """The state pair (Com 20, 21) as the state task sends it (faults applied): the
+        joints at robot clock time ``at`` [s] (default: now)."""
         out: list[p.Packet | bytes] = []
         if self.faults.take("garbage_state"):
             out.append(b"garbage!" * 7 + b"\n" * 7)
         if self.faults["drop_state"]:
             return out
-        q = self.robot.joints()
+        q = self.robot.joints() if at is None else self.robot.joints_at(at)
         pose = self.robot.controller_xyzoat(q)
         bits = self.robot.status_bits()
         done = session.last_completed_id
@@ -349,7 +377,8 @@ class D71Controller:
                     silent)
         self.wire_log.write("EV", f"watchdog {silent:.3f}")
         self.disconnect(session)
-        out.packets += self.state_packets(session)  # as ffcell.as sends
+        out.packets += self.state_packets(session, now)  # as ffcell.as sends
+        out.state_at = now
         out.close = f"watchdog: nothing for {silent:.3f} s"
 
     def _robot_program(self, now: float) -> None:

@@ -39,8 +39,10 @@ def test_the_time_line_of_a_braked_release_and_its_bound():
     row = release.timeline(wire_log(), samples_t, force, 9.6, 11.0, push_n=20.0, drop_n=8.15,
                            deadband_n=0.5, scan_period=0.016, hold_decel=A,
                            holds_sent=[9.7, 10.004], callbacks=[(10.0015, 10.003),
-                                                                (10.0035, 10.0049)])
+                                                                (10.0035, 10.0049)],
+                           bridge_holds=[9.701, 10.0065])
     assert row["t_push_end"] == END
+    assert row["service_ms"] == pytest.approx(2.5) and row["d71_read_ms"] == pytest.approx(1.5)
     assert row["sense_ms"] == pytest.approx(1.5)
     assert row["delivery_ms"] == pytest.approx(1.5)
     assert row["decide_ms"] == pytest.approx(1.0)
@@ -52,6 +54,44 @@ def test_the_time_line_of_a_braked_release_and_its_bound():
     assert row["release_mm"] == pytest.approx(travel * 1e3, abs=0.1)
     assert row["bound_mm"] == pytest.approx(travel * 1e3, abs=0.1)
     assert row["brake_bound_mm"] == pytest.approx(2.0, abs=0.03)
+    assert row["to_taken_mm"] == pytest.approx(1.6, abs=0.05)
+    assert row["v_taken_mm_s"] == pytest.approx(100.0, abs=0.6)
+    assert row["brake_taken_mm"] == pytest.approx(2.0, abs=0.03)
+
+
+def test_a_flange_speeding_up_after_the_push_end_brakes_from_its_speed_at_the_hold():
+    """The blend case: a queued step speeds the flange up from 100 to 120 mm/s between the
+    push end and the hold taken; the bound from the speed at the push end is no bound."""
+    accel = 20e-3 / (TAKEN - END)                 # 100 -> 120 mm/s over the 16 ms
+
+    def speeding(t: float) -> float:
+        if t <= END:
+            return V * (t - 9.0)
+        if t <= TAKEN:
+            return V * (END - 9.0) + V * (t - END) + accel * (t - END) ** 2 / 2
+        v1 = V + accel * (TAKEN - END)
+        tau = min(t - TAKEN, v1 / A)
+        return speeding(TAKEN) + v1 * tau - A * tau * tau / 2
+
+    text = wire_log().splitlines()
+    states = [line for line in text if " 000020 " not in line]
+    for k in range(200):
+        t = 9.0 + 0.01 * k + 0.003
+        states.append(f"{t:.6f} TX 000000 000020 000016 {round(speeding(t) * 1e4):06d} "
+                      "005500 003900 000000 018000 -18000")
+    text = "\n".join(sorted(states, key=lambda line: float(line.split()[0]))) + "\n"
+    row = release.timeline(text, [10.0035], [0.05], 9.6, 11.0, push_n=20.0, drop_n=15.8,
+                           deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004], callbacks=[(10.0035, 10.0037)])
+    assert row["v_mm_s"] == pytest.approx(100.0, abs=12.0)
+    # the speed over the last state interval before the hold: it lags a speeding flange
+    assert 105.0 <= row["v_taken_mm_s"] <= 122.0 and row["v_taken_mm_s"] > row["v_mm_s"]
+    assert row["to_taken_mm"] == pytest.approx(1.76, abs=0.1)     # 16 ms at 100..120
+    assert row["brake_taken_mm"] == pytest.approx(row["v_taken_mm_s"] ** 2 / (2 * A) * 1e-3)
+    travel = 1.76 + 0.12 ** 2 / (2 * A) * 1e3                      # 1.76 + 2.88 mm
+    assert row["release_mm"] == pytest.approx(travel, abs=0.15)
+    assert row["release_mm"] > row["bound_mm"] + 0.5               # v at the end: no bound
+    assert 0.0 < row["release_mm"] - (row["to_taken_mm"] + row["brake_taken_mm"]) < 0.6
 
 
 def test_the_let_go_sample_is_the_one_whose_callback_sent_the_hold():
@@ -73,6 +113,38 @@ def test_without_a_fall_the_deadband_sample_is_the_let_go_and_missing_marks_are_
     assert math.isnan(row["delivery_ms"])
     assert math.isnan(row["decide_ms"]) and row["scan_ms"] == 0.0
     assert row["brake_bound_mm"] == 0.0
+
+
+def test_the_bridges_hold_log_is_read_on_the_monotonic_clock():
+    text = ("[INFO] [1797531869.479853707] [kawasaki_bridge]: hold sent: /kawasaki/hold\n"
+            "[INFO] [1797531870.000000000] [kawasaki_bridge]: hold sent: move cancelled\n"
+            "[INFO] [1797531871.5] [kawasaki_bridge]: hold sent: /kawasaki/hold\n")
+    offset = 1797531869_000000000 - 100_000_000_000          # 100 s monotonic at 69 s
+    assert release.bridge_hold_times(text, offset) == pytest.approx([100.479853707, 102.5])
+    row = release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0, push_n=20.0,
+                           drop_n=15.8, deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004])
+    assert math.isnan(row["service_ms"]) and math.isnan(row["d71_read_ms"])
+
+
+def test_with_the_kernels_arrival_the_hold_is_taken_at_the_scan_after_it():
+    """The emulator read the hold 1.5 ms after it reached its socket, past the scan at
+    10.016: it takes it as of that scan (sim_cell D71Controller.receive(arrival=))."""
+    text = wire_log().replace(
+        "10.008000 RX 000042 000009 000000 000000 000000 000000 000000 000000 000000",
+        "10.017000 RX 000042 000009 000000 000000 000000 000000 000000 000000 000000\n"
+        "10.017010 KA 10.015500 000042 000009 0")
+    row = release.timeline(text, [10.0035], [0.05], 9.6, 11.0, push_n=20.0, drop_n=15.8,
+                           deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.004], callbacks=[(10.0035, 10.0037)])
+    assert row["t_arrival"] == pytest.approx(10.0155)
+    assert row["to_socket_ms"] == pytest.approx(11.5)
+    assert row["d71_read_ms"] == pytest.approx(1.5)
+    assert row["t_taken"] == pytest.approx(TAKEN)          # not the scan after the read
+    assert row["scan_ms"] == pytest.approx(-1.0)           # read after its scan had passed
+    assert math.isnan(release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0,
+                                       push_n=20.0, drop_n=15.8, deadband_n=0.5,
+                                       scan_period=0.016, hold_decel=A)["t_arrival"])
 
 
 def test_a_window_without_a_push_end_is_refused():

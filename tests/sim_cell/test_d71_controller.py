@@ -14,7 +14,7 @@ import pytest
 
 from kawasaki_bridge import protocol as p
 from sim_cell.d71_config import D71Config
-from sim_cell.d71_controller import D71Controller
+from sim_cell.d71_controller import ARRIVAL_MAX_AGE, D71Controller
 from sim_cell.robot import SimRobot
 
 HOME = np.radians([0.0, 20.0, -70.0, 0.0, -90.0, 0.0])
@@ -85,6 +85,28 @@ def test_states_flow_at_the_state_rate_with_completed_id_zero():
     assert len(poses) == 50 and all(s.id == 0 for _, s in states)
     np.testing.assert_allclose(states[-1][1].values, HOME, atol=1e-9)
     assert states[-1][1].status & p.Status.MOTOR_POWER
+
+
+def test_a_state_pair_is_the_arm_at_the_steps_time_even_when_read_later():
+    """The server stamps a state pair's wire log line with ``Output.state_at``: the joints
+    in it must be the arm's at that time, not at a later read of the clock (a busy
+    emulator: the step begins, then the thread waits for the GIL)."""
+    cell = Cell(state_rate=100.0)
+    cell.send(jrel(1, 60.0))
+    cell.run(0.1)                                   # moving by now
+    t = cell.clock.t
+    for _ in range(20):                             # to the next state pair
+        cell.clock.t = t + 0.005                    # the clock has gone on meanwhile
+        out = cell.ctrl.step(t)
+        states = [pk for pk in out.packets if isinstance(pk, p.JointState)]
+        if states:
+            break
+        assert out.state_at is None                 # no state pair, no time
+        t += DT
+    assert states and out.state_at == t
+    at_t, later = cell.robot.joints_at(t), cell.robot.joints_at(t + 0.005)
+    assert abs(later[0] - at_t[0]) > 1e-3          # the arm moves > 1 mrad in those 5 ms
+    np.testing.assert_allclose(np.array(states[0].values), at_t, atol=1e-4)
 
 
 def test_a_move_is_replied_when_taken_and_reported_complete_when_it_ends():
@@ -172,6 +194,65 @@ def test_hold_drops_a_command_still_waiting_for_its_start():
     cell.run(0.5)
     assert cell.completed_at(1) is None and not cell.ctrl.busy
     np.testing.assert_allclose(cell.robot.joints(), HOME, atol=1e-12)
+
+
+def test_a_hold_brakes_from_the_scan_that_took_it_when_the_controller_steps_late():
+    """A busy emulator's tick thread comes to the scan late: the hold still takes effect at
+    the scan (16 ms PC task), as on the controller (never earlier than the scan)."""
+    stops = []
+    for late in (0.0, 0.009):
+        cell = Cell(scan_period=0.016)
+        cell.robot.set_hold_decel(2.5)
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)                                 # moving
+        cell.send(p.Hold(2))                          # waits for the next scan
+        due = cell.ctrl._inbox[0][0]
+        assert due > cell.clock.t
+        cell.clock.t = due + late
+        cell.ctrl.step(cell.clock.t)
+        assert not cell.ctrl._inbox                   # taken
+        cell.run(1.0)
+        stops.append(cell.robot.joints())
+    np.testing.assert_allclose(stops[1], stops[0], atol=1e-9)
+
+
+@pytest.mark.parametrize("scan, decel", [(0.0, 0.0), (0.016, 2.5)])
+def test_a_hold_read_late_takes_effect_from_its_arrival_at_the_socket(scan, decel):
+    """The emulator's receive thread reads a hold 9 ms after the kernel had it (a busy
+    machine): the controller's scan counts from the arrival, and the arm stops as if read
+    then (ideal: where it was at the arrival)."""
+    stops = []
+    for late in (0.0, 0.009):
+        cell = Cell(scan_period=scan)
+        cell.robot.set_hold_decel(decel)
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)                                 # moving
+        arrival = cell.clock.t
+        at_arrival = cell.robot.joints_at(arrival)
+        cell.clock.t += late                          # read late
+        cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=arrival)
+        if late and decel == 0.0:
+            np.testing.assert_allclose(cell.robot.joints(), at_arrival, atol=1e-12)
+        cell.run(1.0)
+        assert cell.completed_at(1) is None
+        stops.append(cell.robot.joints())
+    np.testing.assert_allclose(stops[1], stops[0], atol=1e-9)
+    # an "arrival" after the read is the read
+    cell = Cell(scan_period=scan)
+    cell.send(jrel(1, 60.0))
+    cell.run(0.2)
+    read = cell.robot.joints()
+    cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=cell.clock.t + 1.0)
+    cell.run(0.1 if scan else 0.0)
+    if not scan:
+        np.testing.assert_allclose(cell.robot.joints(), read, atol=1e-12)
+        # a stamp far older than the read (a stepped realtime clock) counts as 50 ms old
+        cell = Cell()
+        cell.send(jrel(1, 60.0))
+        cell.run(0.2)
+        before = cell.robot.joints_at(cell.clock.t - ARRIVAL_MAX_AGE)
+        cell.ctrl.receive(p.Hold(2).to_raw(), cell.clock.t, arrival=cell.clock.t - 10.0)
+        np.testing.assert_allclose(cell.robot.joints(), before, atol=1e-12)
 
 
 def test_the_watchdog_ends_the_session_with_a_held_state_and_drops_the_queue():

@@ -18,8 +18,8 @@ cell's own records, each on the monotonic clock:
 - **stopped**: the first state packet after which the flange moves no more than the pose
   resolution.
 
-With the flange speed ``v`` at the push end (last state interval before it) and the
-profile's ``hold_decel`` ``a``, the release travel is bounded below by
+With the flange speed ``v`` at the push end (``loop_metrics.velocity_before`` the last
+state before it) and the profile's ``hold_decel`` ``a``, the release travel is bounded below by
 ``v * (taken - push end) + v**2 / (2 a)`` (the second term 0 for an instant brake): the
 flange goes on at ``v`` until the hold takes effect, then brakes.
 
@@ -47,6 +47,9 @@ POSE_RESOLUTION = 1e-4
 #: [s] a sample stamp converted to monotonic time twice (two clock offsets) matches within
 STAMP_MATCH = 5e-5
 _HOLD_LOG = re.compile(r"release hold sent at monotonic ([0-9.]+) s")
+#: The bridge's log line after it wrote a hold of /kawasaki/hold (its ROS stamp: system clock).
+_BRIDGE_HOLD_LOG = re.compile(r"\[INFO\] \[([0-9.]+)\] \[kawasaki_bridge\]: hold sent: "
+                              r"/kawasaki/hold")
 #: Parts of the time line, in order: (key, from, to).
 PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("delivery", "sample", "callback"),        # netft_node publish -> DDS -> ff_control
@@ -54,7 +57,9 @@ PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("transit", "hold_sent", "com9"),          # service -> bridge -> D71 socket
          ("scan", "com9", "taken"),                 # the D71's PC task
          ("brake", "taken", "stopped"))             # hold_decel (0: instant)
-FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm") + tuple(
+FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
+           "v_taken_mm_s", "brake_taken_mm", "service_ms", "to_socket_ms", "d71_read_ms"
+           ) + tuple(
     f"{p[0]}_ms" for p in PARTS)
 
 
@@ -66,6 +71,14 @@ def profile_timing(path: Path) -> dict:
 def hold_log_times(text: str) -> list[float]:
     """Monotonic times [s] of ff_control's release holds in its log."""
     return [float(m.group(1)) for m in _HOLD_LOG.finditer(text)]
+
+
+def bridge_hold_times(text: str, offset_ns: int) -> list[float]:
+    """Monotonic times [s] of the bridge's holds of /kawasaki/hold in its log: the log's
+    system-clock stamp less ``offset_ns`` (system minus monotonic), taken just after the
+    hold went into the socket (indicative: a thread preempted before the log call logs
+    late)."""
+    return [float(m.group(1)) - offset_ns * 1e-9 for m in _BRIDGE_HOLD_LOG.finditer(text)]
 
 
 def sample_callbacks(text: str) -> dict[int, float]:
@@ -80,7 +93,7 @@ def sample_callbacks(text: str) -> dict[int, float]:
 
 def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
              push_n: float, drop_n: float, deadband_n: float, scan_period: float,
-             hold_decel: float, holds_sent=(), callbacks=None) -> dict:
+             hold_decel: float, holds_sent=(), callbacks=None, bridge_holds=()) -> dict:
     """The release time line of the push whose end falls in (t0, t1].
 
     Args:
@@ -91,6 +104,9 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
             ``let_go_drop``); ``deadband_n``: ``deadband_force``.
         scan_period, hold_decel: the timing profile's [s], [m/s^2].
         holds_sent: ff_control's release hold times [s].
+        bridge_holds: the bridge's hold log times [s] (:func:`bridge_hold_times`): they split
+            "transit" into ``service_ms`` (ff_control's call -> the hold in the bridge's
+            socket) and ``d71_read_ms`` (-> the emulator's read of it: its own wake-up).
         callbacks: (sample stamp [s], ff_control's callback start [s]) pairs sorted by
             stamp, or None. With them the let-go sample is the one whose callback sent the
             hold (the last begun after the push end and before the hold); else the first of
@@ -111,7 +127,7 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     i = int(np.searchsorted(t, end, side="right")) - 1
     if i < 1:
         raise ValueError(f"no state packets before the push end {end:.3f}")
-    v = float(np.linalg.norm(p[i] - p[i - 1]) / (t[i] - t[i - 1]))
+    v = float(np.linalg.norm(lm.velocity_before(t, p, i)))
     marks = {"push_end": end}
     st, sf = np.asarray(sample_t, dtype=float), np.asarray(sample_force, dtype=float)
     order = np.argsort(st, kind="stable")
@@ -135,10 +151,12 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
             j = bisect.bisect_left(stamps, marks["sample"] - STAMP_MATCH)
             if j < len(stamps) and abs(stamps[j] - marks["sample"]) <= STAMP_MATCH:
                 marks["callback"] = callbacks[j][1]
-    com9 = [tt for tt, com, _ in lm.parse_wire_packets(wire_text)
-            if com == HOLD_COM and end - 0.05 < tt <= t1]
-    marks["com9"] = com9[0] if com9 else math.nan
-    wire = marks["com9"]
+    marks["com9"], marks["arrival"] = _hold_at_d71(wire_text, end - 0.05, t1)
+    bridge = [b for b in bridge_holds if marks["hold_sent"] - 5e-4 < b <= t1]
+    marks["bridge"] = bridge[0] if bridge else math.nan
+    # The emulator takes a hold at the scan after its arrival at the socket when it knows
+    # it (a KA line: SimRobot.hold(at=)), else after its own read.
+    wire = marks["com9"] if math.isnan(marks["arrival"]) else marks["arrival"]
     marks["taken"] = (math.ceil(wire / scan_period - 1e-9) * scan_period
                       if scan_period > 0 and not math.isnan(wire) else wire)
     marks["stopped"] = _stopped(t, p, i)
@@ -147,12 +165,69 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
         out[f"{key}_ms"] = (marks[b] - marks[a]) * 1e3
     taken = marks["taken"] - end
     out["push_end_to_taken_ms"] = taken * 1e3
+    out["service_ms"] = (marks["bridge"] - marks["hold_sent"]) * 1e3
+    read_from = marks["bridge"] if math.isnan(marks["arrival"]) else marks["arrival"]
+    out["d71_read_ms"] = (marks["com9"] - read_from) * 1e3
+    out["to_socket_ms"] = (marks["arrival"] - marks["hold_sent"]) * 1e3
     out["v_mm_s"] = v * 1e3
     out["release_mm"] = lm.release_travel(t, p, end, t1)
     brake = v * v / (2.0 * hold_decel) if hold_decel > 0 else 0.0
     out["brake_bound_mm"] = brake * 1e3
     out["bound_mm"] = (v * taken + brake) * 1e3
+    out.update(_at_taken(t, p, end, marks["taken"], hold_decel))
     return out
+
+
+def _at_taken(t: np.ndarray, p: np.ndarray, end: float, taken: float,
+              hold_decel: float) -> dict:
+    """Where the release travel goes: the flange's way from the push end to the hold taken
+    (carried on from the last state before each, as the release travel's start) and its
+    speed then, whose braking ``v_taken^2 / (2 a)`` follows.
+
+    A blended stream's speed varies within a step (a step speeds the flange up after its
+    blend point): a let-go then brakes from more than ``v`` at the push end, and the
+    ``bound_mm`` from that ``v`` is no bound (seen: 100 -> ~120 mm/s, 6.0 mm). The speed is
+    the one over the last state interval before the hold (``velocity_before``): on a flange
+    still speeding up it lags by up to an interval's gain.
+    """
+    out = {"to_taken_mm": math.nan, "v_taken_mm_s": math.nan, "brake_taken_mm": math.nan}
+    if math.isnan(taken) or not len(t) or taken > t[-1]:
+        return out
+    i = int(np.searchsorted(t, end, side="right")) - 1
+    ref = p[i] + lm.velocity_before(t, p, i) * (end - t[i])
+    j = int(np.searchsorted(t, taken, side="right")) - 1   # it brakes from taken on
+    velocity = lm.velocity_before(t, p, j)
+    at = p[j] + velocity * (taken - t[j])
+    v_taken = float(np.linalg.norm(velocity))
+    out["to_taken_mm"] = float(np.linalg.norm(at - ref)) * 1e3
+    out["v_taken_mm_s"] = v_taken * 1e3
+    out["brake_taken_mm"] = (v_taken * v_taken / (2.0 * hold_decel) * 1e3
+                             if hold_decel > 0 else 0.0)
+    return out
+
+
+def _hold_at_d71(text: str, t0: float, t1: float) -> tuple[float, float]:
+    """The first hold (Com 9) in (t0, t1] of the wire log: when the emulator read it, and
+    when it reached the socket (its ``KA`` line: ``<t> KA <arrival> <id> <com> <bytes
+    behind>``, the kernel's stamp; NaN without one)."""
+    read, ident = math.nan, None
+    lines = text.splitlines()
+    for k, line in enumerate(lines):
+        parts = line.split()
+        if len(parts) != 11 or parts[1] != "RX":
+            continue
+        try:
+            t, com = float(parts[0]), int(parts[3])
+        except ValueError:
+            continue
+        if com == HOLD_COM and t0 < t <= t1:
+            read, ident = t, parts[2]
+            for after in lines[k + 1:k + 4]:   # written right after its RX line
+                a = after.split()
+                if len(a) == 6 and a[1] == "KA" and a[3] == ident and int(a[4]) == HOLD_COM:
+                    return read, float(a[2])
+            break
+    return read, math.nan
 
 
 def _states(text: str, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -221,6 +296,9 @@ def run(profile: str, pushes: int = 6, priority: str = "off") -> dict:
                        sample_callbacks(trace.read_text() if trace.exists() else "").items())
     wire = cell.wire_log.read_text(errors="replace")
     holds = hold_log_times((log_dir / "ff_control.log").read_text(errors="replace"))
+    bridge_log = log_dir / "kawasaki_bridge.log"
+    bridge_holds = bridge_hold_times(
+        bridge_log.read_text(errors="replace") if bridge_log.exists() else "", offset)
     drop = _let_go_drop()
     rows = []
     for ((t0, t1), _sign, ended), (st, sf) in zip(windows, samples, strict=True):
@@ -228,7 +306,7 @@ def run(profile: str, pushes: int = 6, priority: str = "off") -> dict:
             row = timeline(wire, st, sf, t0, t1, push_n=loops.PUSH_N, drop_n=drop,
                            deadband_n=_deadband(), scan_period=float(timing["scan_period"]),
                            hold_decel=float(timing["hold_decel"]), holds_sent=holds,
-                           callbacks=callbacks)
+                           callbacks=callbacks, bridge_holds=bridge_holds)
         except ValueError as err:
             row = {"error": str(err)}
         row["ended"] = ended
@@ -262,7 +340,9 @@ def table(result: dict) -> str:
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS) + (
-        "push_end_to_taken_ms", "bound_mm")
+        "service_ms", "to_socket_ms", "d71_read_ms", "push_end_to_taken_ms", "bound_mm",
+        "to_taken_mm",
+        "v_taken_mm_s", "brake_taken_mm")
     lines = [head, "  " + " ".join(f"{c:>12s}" for c in cols)]
     for r in result["rows"]:
         if "error" in r:
@@ -270,6 +350,10 @@ def table(result: dict) -> str:
             continue
         lines.append("  " + " ".join(f"{r[c]:12.2f}" for c in cols))
     lines.append("  " + " ".join(f"{result['medians'][c]:12.2f}" for c in cols) + "  median")
-    lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel)")
+    lines.append("  bound = v * (push end -> hold taken) + v^2 / (2 hold_decel); to_taken: the "
+                 "way to the hold taken, v_taken: the speed then, brake_taken = v_taken^2 / "
+                 "(2 hold_decel); transit = service (-> the bridge's hold log) + d71_read "
+                 "(-> the emulator's read); to_socket: -> the hold's arrival at the D71's "
+                 "socket (KA), d71_read then from it; the hold is taken at the scan after it")
     lines.append(f"  logs: {result['logs']}")
     return "\n".join(lines)
