@@ -243,6 +243,24 @@ def test_the_headline_is_the_kernels_arrival_at_the_d71_socket_when_sim_cell_log
         "headline"] == "emulator_read"
 
 
+def test_a_cycle_without_the_records_arrival_never_moves_the_headlines_start():
+    """Review (session 6): one cycle whose netft arrival was not traced switched the whole
+    headline to "record read", the later and kinder start; it stays at the arrival, over
+    the cycles that have it."""
+    cycles = [cycle(10**12 + i * 20 * MS) for i in range(100)]
+    parts = cycle_parts(*build(cycles)[:2], OFFSET, *build(cycles)[2:])
+    parts["d71"] = parts["total"].copy()
+    parts["d71_from_arrival"] = parts["from_arrival"].copy()
+    whole = summarize(parts)
+    parts["d71_from_arrival"][[3, 50]] = np.nan
+    summary = summarize(parts)
+    assert whole["headline_from"] == summary["headline_from"] == "record_arrival"
+    assert summary["d71_from_arrival_cycles"] == 98
+    assert summary["d71_from_arrival_p99_ms"] == pytest.approx(
+        float(np.percentile(np.delete(parts["from_arrival"], [3, 50]), 99)) * 1e3)
+    assert summary["dominant"] and summary["dominant"] == whole["dominant"]
+
+
 def test_sim_cells_priority_is_read_back_on_a_row_of_its_own():
     cycles = [cycle(10**12 + i * 20 * MS) for i in range(10)]
     summary = summarize(cycle_parts(*build(cycles)[:2], OFFSET, *build(cycles)[2:]))

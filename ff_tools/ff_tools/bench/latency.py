@@ -327,10 +327,12 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
     # wake-up to read is not the PC's), else the emulator's read (an upper bound).
     d71 = parts.get("d71")
     on_wire = d71 is not None and len(d71) > 0 and bool(np.isfinite(d71).all())
-    # It starts at the record's arrival at netft_node (the issue's definition) where
-    # netft_node traced it, else at its read.
+    # It starts at the record's arrival at netft_node (the issue's definition), over the
+    # cycles whose arrival netft_node traced (the headline row counts them); at the read
+    # only when none was traced: a few cycles without it never switch the start point to
+    # the later, kinder one.
     arrived = parts.get("d71_from_arrival")
-    from_arrival = on_wire and arrived is not None and bool(np.isfinite(arrived).all())
+    from_arrival = on_wire and arrived is not None and bool(np.isfinite(arrived).any())
     total = arrived if from_arrival else d71 if on_wire else parts["total"]
     out = {"headline": "d71_arrival" if on_wire else "emulator_read",
            "headline_from": "record_arrival" if from_arrival else "record_read",
@@ -346,8 +348,11 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
         out[f"{name}_p99_ms"] = pct(parts[name], 99)
         out[f"{name}_cycles"] = int(np.isfinite(parts[name]).sum())
     tail: dict[str, float] = {}
-    if len(total):
-        slow = np.argsort(total, kind="stable")[-max(1, int(np.ceil(0.01 * len(total)))):]
+    timed_total = int(np.isfinite(total).sum())
+    if timed_total:
+        # the slowest 1 % of the cycles the headline times (an untimed one is never "slow")
+        order = np.argsort(np.where(np.isfinite(total), total, -np.inf), kind="stable")
+        slow = order[-max(1, int(np.ceil(0.01 * timed_total))):]
         for name in PARTS:
             values = parts[name][slow]
             values = values[np.isfinite(values)]
@@ -359,12 +364,12 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
         timed = parts["timed_out"]
         known = np.isfinite(timed)
         out["timed_out_share"] = float(timed[known].mean()) if known.any() else float("nan")
-        if len(total):
+        if timed_total:
             slow_t = timed[slow][np.isfinite(timed[slow])]
             out["timed_out_share_tail"] = (float(slow_t.mean()) if len(slow_t)
                                            else float("nan"))
     pacing = parts.get("decision_pacing")
-    if pacing is not None and np.isfinite(pacing).any() and len(total):
+    if pacing is not None and np.isfinite(pacing).any() and timed_total:
         # The PC's own latency: the headline less the time the sample waited for the loop's
         # cycle period or for room in the D71's queue (brief: that wait is not the PC's);
         # and the headline over the cycles whose sample waited for neither.
