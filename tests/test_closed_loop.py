@@ -54,17 +54,22 @@ def stop(operator, run):
         finish(operator, run)
 
 
-def assert_no_move_after(cell, run, span=1.0, states_from=None):
+def assert_no_move_after(cell, run, span=1.0, states_from=None, held=True):
     """No motion command reaches the D71 after the goal ended, and the robot is held still
     (judged from the simulated D71's own state packets: no DDS delay).
 
     ``states_from``: monotonic time the still states are judged from (default 0.5 s after
     the end; a test whose fault silences the states gives the time the link came back).
+    ``held``: the end holds, so the last command the D71 received is a hold (wire order,
+    which needs no clock: a move that overtook the end's first hold is followed by another).
     """
     start = run.end_time + 0.5 if states_from is None else states_from
     time.sleep(max(0.0, start + span - time.monotonic()))
     late = cell.commands(since=run.end_time)
     assert not late, f"motion commands after the end at {run.end_time:.3f}: {late}"
+    if held:
+        last = cell.commands(coms=(1, 2, 3, 8, 9))[-3:]
+        assert last and last[-1][1] == 9, f"the goal's last command is no hold: {last}"
     t, q = cell.states(21, start, start + span)
     assert len(t) > 10
     assert np.max(np.ptp(q, axis=0)) < 1e-4, f"joints moved after the end: {np.ptp(q, axis=0)}"
@@ -327,7 +332,7 @@ def test_d_controller_lost(cell, at_work):
         op.set_parameters("sim_cell", {"fault.drop_state": False})
         assert op.wait(lambda: op.connected, 15.0), "bridge did not reconnect"
     # The fault silenced the D71's states until it was cleared: judge them once it is back.
-    assert_no_move_after(cell, run, states_from=time.monotonic())
+    assert_no_move_after(cell, run, states_from=time.monotonic(), held=False)
 
 
 # -- parameters and diagnostics ------------------------------------------------------------
