@@ -41,9 +41,11 @@ FAILURE_GRACE = 0.3  # [s] a failed move waits this long for the status to say "
 #: [s] A streamed cycle that may start (its period passed, room in the queue) starts on the
 #: next sample's arrival, so the increment acts on the newest world state, not on a sample
 #: that aged while the cycle waited (62 % of the cycles came due by time, on a sample up to
-#: a period old, and in a gap of the sensor stream much older); it waits at most this long
-#: (2 sample periods at the 500 Hz publish rate), then takes the newest it has.
-NEXT_SAMPLE_WAIT = 0.004
+#: a period old, and in a gap of the sensor stream much older). It waits for one as long as
+#: a sample may be old at all (MAX_SAMPLE_AGE), then takes the newest it has: a shorter
+#: bound (4 ms) sent the cycles that came due in a sensor gap on the aged sample after the
+#: wait, 4 ms later still, and they were 95 % of the slowest 1 % of the latency bench.
+NEXT_SAMPLE_WAIT = MAX_SAMPLE_AGE
 #: The release watch's check-and-hold, taken by the sample thread and the goal thread.
 _RELEASE_LOCK = threading.Lock()
 

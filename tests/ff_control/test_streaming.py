@@ -512,14 +512,13 @@ def test_an_increment_that_reaches_the_bridge_after_the_end_hold_is_held_at_once
     assert mover.kinds()[-1] == "hold" and "after the last move" in mover.events[-1][1]
 
 
-def test_a_streamed_cycle_that_comes_due_starts_on_the_next_sample(monkeypatch, tmp_path):
-    """A cycle that comes due by time acts on the first sample that came in after that
-    (NEXT_SAMPLE_WAIT, here long), not on the newest one, which aged while it waited: the
-    old timer start sent it on sample A, 15 ms before B came in."""
-    from ff_control import streaming as streaming_module
+def test_a_streamed_cycle_that_comes_due_starts_on_the_next_sample(tmp_path):
+    """A cycle that comes due by time acts on the first sample that came in after that,
+    here 15 ms later (a gap in the sensor stream, within NEXT_SAMPLE_WAIT), not on the
+    newest one, which aged while it waited: the old timer start sent it on sample A, and so
+    did a 4 ms bound on the wait, 4 ms after the cycle came due."""
     from ff_control.trace import IncrementTrace
 
-    monkeypatch.setattr(streaming_module, "NEXT_SAMPLE_WAIT", 5.0, raising=False)
     runner, mover, averager = streaming(cycle_period=0.04, average_samples=1,
                                         sensor_timeout=1.0)
     runner.trace = IncrementTrace(str(tmp_path / "inc.trace"))
