@@ -6,9 +6,11 @@ The cell's environment, ports and argv come from :mod:`ff_tools.cell`, supervisi
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -182,3 +184,28 @@ def ros2cli_env() -> dict[str, str]:
     env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"
     env["AMENT_PREFIX_PATH"] = sys.prefix
     return env
+
+
+@contextlib.contextmanager
+def spinning(*executors):
+    """Spin each executor on a thread of its own (``spin_once`` every 10 ms) until the block
+    ends; yield the list that collects what a spin raised, for the test to assert on."""
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def spin(executor) -> None:
+        try:
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.01)
+        except BaseException as err:  # noqa: BLE001 - reported by the test
+            errors.append(err)
+
+    threads = [threading.Thread(target=spin, args=(e,), daemon=True) for e in executors]
+    for t in threads:
+        t.start()
+    try:
+        yield errors
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(5.0)

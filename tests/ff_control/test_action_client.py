@@ -13,6 +13,7 @@ from rclpy.action import ActionServer
 
 from ff_control.action_client import LockedActionClient
 from ff_interfaces.action import Move
+from support import spinning
 
 GOALS = 1000
 SLOW_EVERY = 5      # every 5th request pauses between its send and its registration
@@ -77,20 +78,6 @@ def test_goals_sent_from_another_thread_all_complete_once(rclpy_context, ros_dom
     client._client_handle = _SlowRegistration(client._client_handle)
     server_exec.add_node(server_node)
     client_exec.add_node(client_node)
-    stop = threading.Event()
-    errors: list[BaseException] = []
-
-    def spin(executor) -> None:
-        try:
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.01)
-        except BaseException as err:  # noqa: BLE001 - reported by the test
-            errors.append(err)
-
-    threads = [threading.Thread(target=spin, args=(e,), daemon=True)
-               for e in (server_exec, client_exec)]
-    for t in threads:
-        t.start()
     lock = threading.Lock()
     responses: list[int] = []
     results: list[int] = []
@@ -110,34 +97,32 @@ def test_goals_sent_from_another_thread_all_complete_once(rclpy_context, ros_dom
             feedback.append(msg.feedback.elapsed)
 
     try:
-        assert client.wait_for_server(timeout_sec=10.0)
-        deadline = time.monotonic() + 60.0
-        for i in range(GOALS):
-            goal = Move.Goal()
-            goal.kind = 8
-            goal.timeout = float(i)
-            # This (the test's) thread sends, the client executor's thread takes responses.
-            client.send_goal_async(goal, on_feedback).add_done_callback(
-                lambda f, n=i: on_goal(n, f))
-            while time.monotonic() < deadline:      # at most 4 in flight
+        with spinning(server_exec, client_exec) as errors:
+            assert client.wait_for_server(timeout_sec=10.0)
+            deadline = time.monotonic() + 60.0
+            for i in range(GOALS):
+                goal = Move.Goal()
+                goal.kind = 8
+                goal.timeout = float(i)
+                # This (the test's) thread sends, the client executor's thread takes responses.
+                client.send_goal_async(goal, on_feedback).add_done_callback(
+                    lambda f, n=i: on_goal(n, f))
+                while time.monotonic() < deadline:      # at most 4 in flight
+                    with lock:
+                        if len(responses) >= i - 3:
+                            break
+                    time.sleep(0.0002)
+            while time.monotonic() < deadline:
                 with lock:
-                    if len(responses) >= i - 3:
+                    if len(results) >= GOALS:
                         break
-                time.sleep(0.0002)
-        while time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert not errors, errors
             with lock:
-                if len(results) >= GOALS:
-                    break
-            time.sleep(0.02)
-        assert not errors, errors
-        with lock:
-            assert sorted(responses) == list(range(GOALS)), f"{len(responses)} responses"
-            assert sorted(results) == list(range(GOALS)), f"{len(results)} results"
-            assert len(set(feedback)) == len(feedback)      # none delivered twice
+                assert sorted(responses) == list(range(GOALS)), f"{len(responses)} responses"
+                assert sorted(results) == list(range(GOALS)), f"{len(results)} results"
+                assert len(set(feedback)) == len(feedback)      # none delivered twice
     finally:
-        stop.set()
-        for t in threads:
-            t.join(5.0)
         server_exec.shutdown()
         client_exec.shutdown()
         client.destroy()

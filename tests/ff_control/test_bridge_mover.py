@@ -20,6 +20,7 @@ from ff_control.action_client import GoalResultClient
 from ff_control.bridge_mover import BridgeMover
 from ff_control.node import make_executor
 from ff_interfaces.action import Move
+from support import spinning
 
 ACTION = "/kawasaki/move"
 GOALS = 300
@@ -65,26 +66,8 @@ def server_and_client(rclpy_context, ros_domain_id, request):
     server_exec.add_node(server_node)
     client_exec.add_node(client_node)
     client_exec.add_node(other_node)
-    stop = threading.Event()
-    errors: list[BaseException] = []
-
-    def spin(executor) -> None:
-        try:
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.01)
-        except BaseException as err:  # noqa: BLE001 - reported by the test
-            errors.append(err)
-
-    threads = [threading.Thread(target=spin, args=(e,), daemon=True)
-               for e in (server_exec, client_exec)]
-    for t in threads:
-        t.start()
-    try:
+    with spinning(server_exec, client_exec) as errors:
         yield server_node, client_node, mover, errors
-    finally:
-        stop.set()
-        for t in threads:
-            t.join(5.0)
 
 
 @pytest.mark.parametrize("server_and_client", ["events", "single_threaded"], indirect=True)
