@@ -50,5 +50,5 @@ def queued(sock: socket.socket) -> int:
     say)."""
     try:
         return struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0" * 4))[0]
-    except OSError:
+    except (OSError, ValueError):  # ValueError: closed meanwhile by another task (fd -1)
         return 0
