@@ -50,9 +50,11 @@ class SampleAverager:
     """Moving window over the last samples stamped at or after the last :meth:`reset`.
 
     Each sample is kept as one row of 12 values (the base-frame wrench, then the reduced
-    moments), so that a snapshot is one stack and one sum over the window's rows, oldest
-    first, as ``np.mean`` of each half would sum them (the same values, bit for bit; the
-    goal thread takes a snapshot on each wake-up).
+    moments) in a ring of ``window`` rows that is written twice (row ``i`` and ``i +
+    window``), so the window, oldest first, is always one contiguous block: a snapshot is
+    one sum over its rows, oldest first, as ``np.mean`` of each half would sum them (the
+    same values, bit for bit), with no array built from a list of rows (the goal thread
+    takes a snapshot on each wake-up).
 
     Args:
         window: samples in the moving window (changed with :meth:`want`).
@@ -61,8 +63,10 @@ class SampleAverager:
     def __init__(self, window: int = 1) -> None:
         self._lock = threading.Lock()
         self._ready = threading.Event()
-        self._stamps: deque[int] = deque(maxlen=max(1, window))
-        self._rows: deque[np.ndarray] = deque(maxlen=max(1, window))
+        size = max(1, window)
+        self._stamps: deque[int] = deque(maxlen=size)     # the window's, oldest first
+        self._ring = np.zeros((2 * size, 12))
+        self._head = 0          # ring row of the next sample, in [0, size)
         self._after_ns = 0
         self._last_ns: int | None = None
         self._last = np.zeros(12)       # the newest sample seen: wrench, reduced moments
@@ -73,17 +77,26 @@ class SampleAverager:
     def add(self, stamp_ns: int, wrench_in_base: np.ndarray, reduced_moments: np.ndarray
             ) -> None:
         """Add one compensated sample stamped ``stamp_ns`` (the sensor node's header stamp)."""
-        row = np.concatenate((wrench_in_base, reduced_moments)).astype(float, copy=False)
+        self.add_row(stamp_ns, np.concatenate((wrench_in_base, reduced_moments)))
+
+    def add_row(self, stamp_ns: int, row: np.ndarray) -> None:
+        """:meth:`add` of one row of 12 values: the base-frame wrench, then the reduced
+        moments (copied; the caller may reuse its buffer, as the compensator does)."""
         with self._lock:
             self.samples += 1
             if self._last_ns is None or stamp_ns >= self._last_ns:
                 self._last_ns = stamp_ns
-                self._last = row
+                self._last[:] = row
             if stamp_ns < self._after_ns:
                 return
+            size = self._stamps.maxlen
+            head = self._head
+            ring = self._ring
+            ring[head] = row
+            ring[head + size] = row
+            self._head = head + 1 if head + 1 < size else 0
             self._stamps.append(stamp_ns)
-            self._rows.append(row)
-            if len(self._rows) == self._rows.maxlen and not self._ready.is_set():
+            if len(self._stamps) == size and not self._ready.is_set():
                 self._ready.set()       # cleared only under the lock held here
         notify = self.notify
         if notify is not None:
@@ -94,20 +107,30 @@ class SampleAverager:
         with self._lock:
             self._after_ns = after_ns
             self._stamps.clear()
-            self._rows.clear()
             self._ready.clear()
 
     def want(self, count: int) -> None:
         """Make the window ``count`` samples long; :meth:`wait` returns once it is full."""
         count = max(1, int(count))
         with self._lock:
-            if count != self._rows.maxlen:
+            if count != self._stamps.maxlen:
+                kept = self._window()[-count:]
                 self._stamps = deque(self._stamps, maxlen=count)
-                self._rows = deque(self._rows, maxlen=count)
-            if len(self._rows) >= count:
+                self._ring = np.zeros((2 * count, 12))
+                n = len(kept)
+                self._ring[:n] = kept
+                self._ring[count:count + n] = kept
+                self._head = n if n < count else 0
+            if len(self._stamps) >= count:
                 self._ready.set()
             else:
                 self._ready.clear()
+
+    def _window(self) -> np.ndarray:
+        """The window's rows, oldest first (a view into the ring; under the lock)."""
+        n = len(self._stamps)
+        start = (self._head - n) % self._stamps.maxlen
+        return self._ring[start:start + n]
 
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` [s] for a full window; True when it is full."""
@@ -116,13 +139,13 @@ class SampleAverager:
     @property
     def count(self) -> int:
         """Samples in the window now."""
-        return len(self._rows)
+        return len(self._stamps)
 
     @property
     def full(self) -> bool:
         """True when the window holds its ``count`` samples."""
-        rows = self._rows
-        return len(rows) == rows.maxlen
+        stamps = self._stamps
+        return len(stamps) == stamps.maxlen
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -137,15 +160,19 @@ class SampleAverager:
     def snapshot(self) -> Average:
         """Return the mean of the window (or the newest sample when the window is empty)."""
         with self._lock:
-            stamps = list(self._stamps)
-            rows = list(self._rows)
-            last, last_ns = self._last, self._last_ns
-        if rows:
-            # Rows are never written after add: no copy is needed under the lock.
-            mean = np.add.reduce(np.array(rows), axis=0) / len(rows)
-            k = stamps.index(max(stamps))       # the first of the newest stamp, as max()
-            newest = rows[k]
-            return Average(mean[:6], mean[6:], len(rows), stamps[k], last_ns, newest[:6].copy(),
-                           newest[6:].copy())
-        return Average(last[:6].copy(), last[6:].copy(), 0, last_ns, last_ns, last[:6].copy(),
+            n = len(self._stamps)
+            if n:
+                rows = self._window()
+                # Summed over the rows oldest first (axis 0 of a C-ordered block), as np.mean.
+                mean = np.add.reduce(rows, axis=0) / n
+                stamps = self._stamps
+                newest_ns = max(stamps)
+                k = stamps.index(newest_ns)     # the first of the newest stamp, as max()
+                newest = rows[k].copy()
+            else:
+                last = self._last.copy()
+            last_ns = self._last_ns
+        if n:
+            return Average(mean[:6], mean[6:], n, newest_ns, last_ns, newest[:6], newest[6:])
+        return Average(last[:6], last[6:], 0, last_ns, last_ns, last[:6].copy(),
                        last[6:].copy())

@@ -170,6 +170,14 @@ class CompensatedSample:
     wrench_in_sensor: np.ndarray
     wrench_in_base: np.ndarray
     reduced_moments: np.ndarray
+    #: All three in one array of 18 (the three attributes are views into it, in this
+    #: order): one ``tolist`` gives every value a publish packs.
+    values: np.ndarray | None = None
+
+    @property
+    def base_and_reduced(self) -> np.ndarray:
+        """wrench_in_base then reduced_moments, 12 values (a view; the averager's row)."""
+        return self.values[6:]
 
 
 @dataclass
@@ -193,7 +201,10 @@ class Compensator:
         self._rotation_t = np.eye(3)           # Rᵀ: ft_sensor -> base_link on row vectors
         self._project = np.zeros((6, 6))       # base-frame wrench -> reduced moments
         self._project_flat = self._project.reshape(-1)
-        self._compensated = np.zeros(6)
+        # One buffer for the three results (compensated, base, reduced): the sample path
+        # copies its last 12 values as the averager's row and packs all 18 from one list.
+        self._values = np.zeros(18)
+        self._compensated = self._values[0:6]
         self._force_v = np.asarray(self.calibration.force_offset, dtype=float)
         self._moment_v = np.asarray(self.calibration.moment_offset, dtype=float)
         self._com = np.asarray(self.calibration.tool_com, dtype=float)
@@ -203,11 +214,12 @@ class Compensator:
         self._reduce = np.zeros((6, 3))
         self.rotation_sensor_to_base = np.eye(3)
         self.ready = False
-        self._base = np.zeros(6)
+        self._base = self._values[6:12]
         self._compensated_2x3 = self._compensated.reshape(2, 3)
         self._base_2x3 = self._base.reshape(2, 3)
-        self._reduced = np.zeros(6)
-        self.sample = CompensatedSample(self._compensated, self._base, self._reduced)
+        self._reduced = self._values[12:18]
+        self.sample = CompensatedSample(self._compensated, self._base, self._reduced,
+                                        self._values)
 
     def set_joints(self, joints: np.ndarray,
                    rotation_sensor_to_base: np.ndarray | None = None) -> None:

@@ -280,7 +280,7 @@ class SensingNode(Node):
         delay = (time.time_ns() - stamp_ns) * 1e-9    # ROS time is the system clock here
         if delay > self.max_delay:
             self.max_delay = delay
-        self.averager.add(stamp_ns, base, sample.reduced_moments)
+        self.averager.add_row(stamp_ns, sample.base_and_reduced)     # copied there
         self.last_base = base
         # The limits and the let-go first: a hold this sample asks for leaves before the
         # three monitoring publishes (~50 µs each to a subscriber over UDP loopback).
@@ -292,7 +292,8 @@ class SensingNode(Node):
                 self._pack_base.pack(stamp_ns, (base + setpoint).tolist()))
 
     def _publish(self, stamp_ns: int, sample) -> None:
-        self._pub_comp.publish(self._pack_comp.pack(stamp_ns, sample.wrench_in_sensor.tolist()))
-        self._pub_base.publish(self._pack_base.pack(stamp_ns, sample.wrench_in_base.tolist()))
-        self._pub_moments.publish(self._pack_moments.pack(
-            stamp_ns, sample.reduced_moments.tolist(), self.pipeline.projection))
+        values = sample.values.tolist()     # compensated, base, reduced: one conversion
+        self._pub_comp.publish(self._pack_comp.pack(stamp_ns, values[0:6]))
+        self._pub_base.publish(self._pack_base.pack(stamp_ns, values[6:12]))
+        self._pub_moments.publish(self._pack_moments.pack(stamp_ns, values[12:18],
+                                                          self.pipeline.projection))

@@ -98,3 +98,50 @@ def test_the_snapshot_is_the_mean_of_the_window_bit_for_bit_and_owns_its_arrays(
         assert np.array_equal(mean.newest_in_base, newest[1])
         mean.newest_in_base[:] = 0.0                 # a copy: the window is untouched
         assert np.array_equal(avg.snapshot().newest_in_base, newest[1])
+
+
+def test_rows_added_from_a_reused_buffer_across_window_changes_average_bit_for_bit():
+    """add_row copies the row (the sample path passes the compensator's buffer, rewritten
+    on the next sample); the ring keeps the window oldest first across wrap-arounds,
+    resets and want() growing or shrinking it: the mean is np.mean's, bit for bit."""
+    rng = np.random.default_rng(17)
+    for _ in range(200):
+        window = int(rng.integers(1, 15))
+        avg = SampleAverager(window)
+        buffer = np.zeros(18)
+        kept: list[tuple[int, np.ndarray]] = []
+        after = 0
+        last: tuple[int, np.ndarray] | None = None      # the newest stamp seen, its row
+        for i in range(int(rng.integers(1, 80))):
+            stamp = int(rng.integers(0, 800)) if rng.random() < 0.2 else 10 * i
+            buffer[:] = rng.normal(size=18) * 10.0 ** rng.uniform(-3, 3)
+            avg.add_row(stamp, buffer[6:])
+            if last is None or stamp >= last[0]:
+                last = (stamp, buffer[6:].copy())
+            if stamp >= after:
+                kept = (kept + [(stamp, buffer[6:].copy())])[-window:]
+            buffer[:] = np.nan                       # the compensator's next sample
+            roll = rng.random()
+            if roll < 0.04:
+                after = stamp
+                avg.reset(after)
+                kept = []
+            elif roll < 0.12:
+                window = int(rng.integers(1, 15))
+                avg.want(window)
+                kept = kept[-window:]
+            assert avg.count == len(kept) and avg.full == (len(kept) == window)
+        mean = avg.snapshot()
+        if not kept:                # an empty window reads the newest sample seen
+            assert mean.count == 0 and mean.last_stamp_ns == last[0]
+            assert np.array_equal(mean.wrench_in_base, last[1][:6])
+            assert np.array_equal(mean.newest_reduced, last[1][6:])
+            continue
+        rows = np.array([row for _, row in kept])
+        newest = max(kept, key=lambda s: s[0])
+        assert mean.count == len(kept) and mean.newest_stamp_ns == newest[0]
+        assert np.array_equal(mean.wrench_in_base, np.mean(rows[:, :6], axis=0))
+        assert np.array_equal(mean.reduced_moments, np.mean(rows[:, 6:], axis=0))
+        assert np.array_equal(mean.newest_in_base, newest[1][:6])
+        assert np.array_equal(mean.newest_reduced, newest[1][6:])
+        assert avg.window_newest_ns == kept[-1][0]

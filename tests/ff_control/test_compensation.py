@@ -139,3 +139,32 @@ def test_project_moment_matches_measured_projection(kin):
         sample = comp.process(wrench)
         np.testing.assert_allclose(comp.project_moment(sample.wrench_in_base[3:]),
                                    sample.reduced_moments, atol=1e-9)
+
+
+def _separate_buffers_process(comp: Compensator, wrench: np.ndarray):
+    """Compensator.process as it was before its three results shared one buffer: the same
+    three numpy calls, each into an array of its own (the reference of the parity test)."""
+    compensated, base, reduced = np.zeros(6), np.zeros(6), np.zeros(6)
+    np.subtract(wrench, comp._offset, out=compensated)
+    np.dot(compensated.reshape(2, 3), comp._rotation_t, out=base.reshape(2, 3))
+    np.dot(comp._project, base, out=reduced)
+    return compensated, base, reduced
+
+
+@pytest.mark.parametrize("projection", ["seed", "jacobian"])
+def test_one_buffer_for_the_three_results_gives_the_same_values_bit_for_bit(kin, projection):
+    """The sample path packs all 18 values from one list and copies the last 12 as the
+    averager's row; the values are those of three separate arrays, bit for bit."""
+    calib = ToolCalibration(30.0, (0.01, -0.02, 0.08), (1.5, -2.0, 0.5), (0.1, 0.05, -0.2))
+    comp = Compensator(kin.copy(), calib, projection)
+    for q, wrench in random_cases(32, 300):
+        comp.set_joints(q)
+        sample = comp.process(wrench)
+        expected = _separate_buffers_process(comp, wrench)
+        got = (sample.wrench_in_sensor, sample.wrench_in_base, sample.reduced_moments)
+        for want, have in zip(expected, got, strict=True):
+            assert have.tobytes() == want.tobytes()
+        assert sample.values.tobytes() == b"".join(a.tobytes() for a in expected)
+        assert sample.base_and_reduced.tobytes() == expected[1].tobytes() + \
+            expected[2].tobytes()
+        assert np.shares_memory(sample.values, sample.reduced_moments)
