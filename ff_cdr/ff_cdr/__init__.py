@@ -1,5 +1,6 @@
 """ff_cdr: the cell's header-stamped high-rate messages as CDR bytes (pure, no rclpy)."""
 
+from ff_cdr.joint_state import JointStateReader
 from ff_cdr.stamped import (
     CdrError,
     JointMomentsPacker,
@@ -8,6 +9,8 @@ from ff_cdr.stamped import (
     WrenchStampedPacker,
     WrenchStampedReader,
 )
+from ff_cdr.status import ControllerStatusFields, ControllerStatusReader
 
-__all__ = ["CdrError", "JointMomentsPacker", "StampedPacker", "StampedReader",
-           "WrenchStampedPacker", "WrenchStampedReader"]
+__all__ = ["CdrError", "ControllerStatusFields", "ControllerStatusReader", "JointMomentsPacker",
+           "JointStateReader", "StampedPacker", "StampedReader", "WrenchStampedPacker",
+           "WrenchStampedReader"]

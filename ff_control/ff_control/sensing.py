@@ -33,7 +33,9 @@ from sensor_msgs.msg import JointState
 
 from ff_cdr import (
     CdrError,
+    ControllerStatusReader,
     JointMomentsPacker,
+    JointStateReader,
     StampedReader,
     WrenchStampedPacker,
     WrenchStampedReader,
@@ -127,11 +129,16 @@ class SensingNode(Node):
         self._pack_base = WrenchStampedPacker("base_link")
         self._pack_moments = JointMomentsPacker("base_link")
         self._wrench_sub = self._wrench_subscription(config.wrench_topic)
-        self.create_subscription(JointState, "/joint_states", self._on_joints, SENSOR_QOS)
+        # Raw too: the typed take built a JointState (names, three arrays) per message,
+        # ~120 µs each at 100 Hz; the reader parses the names once (ff_cdr.JointStateReader).
+        self._joints_reader = JointStateReader()
+        self.create_subscription(JointState, "/joint_states", self._on_joints, SENSOR_QOS,
+                                 raw=True)
         self.create_subscription(PoseStamped, "/flange_pose", self._on_flange_pose, state_qos,
                                  raw=True)
+        self._status_reader = ControllerStatusReader()     # raw as well: 50 Hz
         self.create_subscription(ControllerStatus, "/kawasaki/status", self._on_status,
-                                 state_qos)
+                                 state_qos, raw=True)
         # The sensor node's tare: the tool and mounting model describes raw readings, so the
         # tare is added back (a bias then leaves the compensation unchanged).
         self.create_subscription(
@@ -186,13 +193,14 @@ class SensingNode(Node):
 
     # -- inputs -----------------------------------------------------------------------------
 
-    def _on_joints(self, msg: JointState) -> None:
+    def _on_joints(self, data: bytes) -> None:
         try:
-            if list(msg.name[:6]) == list(JOINT_NAMES):
-                joints = np.array(msg.position[:6], dtype=float)
+            _, names, positions = self._joints_reader.read(data)
+            if names[:6] == JOINT_NAMES:
+                joints = np.array(positions[:6], dtype=float)
             else:
-                index = {name: i for i, name in enumerate(msg.name)}
-                joints = np.array([msg.position[index[n]] for n in JOINT_NAMES], dtype=float)
+                index = {name: i for i, name in enumerate(names)}
+                joints = np.array([positions[index[n]] for n in JOINT_NAMES], dtype=float)
             key = joints.tolist()
             rotation = self._controller_rotation()
             # At rest the bridge repeats the same joints at 100 Hz: the pose-dependent terms
@@ -200,7 +208,7 @@ class SensingNode(Node):
             if key != self._joints_key or rotation is not None \
                     or not self.pipeline.compensator.ready:
                 self.pipeline.compensator.set_joints(joints, rotation)
-        except (KeyError, IndexError, ControlError) as err:
+        except (KeyError, IndexError, ControlError, CdrError) as err:
             self._joints_key = None
             self.get_logger().warning(f"bad /joint_states ignored: {err}",
                                       throttle_duration_sec=2.0)
@@ -232,12 +240,16 @@ class SensingNode(Node):
         self.pose_error_max = (max(self.pose_error_max[0], error[0]),
                                max(self.pose_error_max[1], error[1]))
 
-    def _on_status(self, msg: ControllerStatus) -> None:
-        self.connected = bool(msg.connected)
-        self.moving = bool(msg.moving)
-        stamp = msg.header.stamp
-        self.runner.on_status(Status(bool(msg.connected),
-                                     stamp.sec * 1_000_000_000 + stamp.nanosec, msg.message))
+    def _on_status(self, data: bytes) -> None:
+        try:
+            msg = self._status_reader.read(data)
+        except CdrError as err:
+            self.get_logger().warning(f"/kawasaki/status ignored: {err}",
+                                      throttle_duration_sec=2.0)
+            return
+        self.connected = msg.connected
+        self.moving = msg.moving
+        self.runner.on_status(Status(msg.connected, msg.stamp_ns, msg.message))
 
     def _on_sensor_bias(self, msg: WrenchStamped) -> None:
         f, t = msg.wrench.force, msg.wrench.torque

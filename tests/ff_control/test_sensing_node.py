@@ -217,7 +217,8 @@ def test_at_rest_repeated_joints_and_pose_reuse_the_last_update_with_the_same_va
     raw = serialize_message(pose)
     for joints, calls in ((JOINTS, 1), (JOINTS, 1), (JOINTS, 1), (moved, 2), (moved, 2),
                           (JOINTS, 3)):
-        sensing._on_joints(JointState(name=list(JOINT_NAMES), position=joints.tolist()))
+        sensing._on_joints(serialize_message(JointState(name=list(JOINT_NAMES),
+                                                        position=joints.tolist())))
         assert len(updates) == calls
         np.testing.assert_array_equal(updates[-1], joints)
         np.testing.assert_array_equal(sample(), expected(joints))    # bit for bit
@@ -227,7 +228,8 @@ def test_at_rest_repeated_joints_and_pose_reuse_the_last_update_with_the_same_va
         assert sensing.pose_error[0] == pytest.approx(0.002, abs=1e-12)
         assert sensing.take_pose_error_max() == sensing.pose_error      # each read, again
     first = sensing.pose_error
-    sensing._on_joints(JointState(name=list(JOINT_NAMES), position=moved.tolist()))
+    sensing._on_joints(serialize_message(JointState(name=list(JOINT_NAMES),
+                                                    position=moved.tolist())))
     sensing._on_flange_pose(raw)
     assert len(checks) == 2 and sensing.pose_error != first
     sensing.moving = True           # moving: never compared (different packets)
