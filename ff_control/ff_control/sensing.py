@@ -258,7 +258,7 @@ class SensingNode(Node):
                                "added back to the wrench before compensation")
 
     def _on_wrench(self, data: bytes) -> None:
-        start_ns = time.monotonic_ns()
+        start_ns = time.monotonic_ns() if self._trace is not None else 0
         try:
             stamp_ns, wrench = self._reader.read(data)
         except CdrError as err:
