@@ -159,20 +159,20 @@ class SampleAverager:
 
     def snapshot(self) -> Average:
         """Return the mean of the window (or the newest sample when the window is empty)."""
-        with self._lock:
+        with self._lock:        # held for one copy: the sample thread adds meanwhile
             n = len(self._stamps)
             if n:
-                rows = self._window()
-                # Summed over the rows oldest first (axis 0 of a C-ordered block), as np.mean.
-                mean = np.add.reduce(rows, axis=0) / n
+                rows = self._window().copy()
                 stamps = self._stamps
                 newest_ns = max(stamps)
                 k = stamps.index(newest_ns)     # the first of the newest stamp, as max()
-                newest = rows[k].copy()
             else:
                 last = self._last.copy()
             last_ns = self._last_ns
         if n:
+            # Summed over the rows oldest first (axis 0 of a C-ordered block), as np.mean.
+            mean = np.add.reduce(rows, axis=0) / n
+            newest = rows[k]
             return Average(mean[:6], mean[6:], n, newest_ns, last_ns, newest[:6], newest[6:])
         return Average(last[:6], last[6:], 0, last_ns, last_ns, last[:6].copy(),
                        last[6:].copy())
