@@ -18,6 +18,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ff_interfaces</exec_depend>
+  <exec_depend>ff_shutdown</exec_depend>
   <exec_depend>ff_control</exec_depend>
   <exec_depend>kawasaki_bridge</exec_depend>
   <exec_depend>netft_node</exec_depend>

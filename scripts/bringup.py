@@ -36,6 +36,7 @@ import sys
 import time
 from pathlib import Path
 
+from ff_shutdown.stacks import enable_stack_dumps
 from ff_tools import priority as prio
 from ff_tools.cell import (
     STOP_ORDER,
@@ -51,6 +52,7 @@ from ff_tools.processes import (
     StopRequested,
     Supervisor,
     SupervisorError,
+    check_stop,
     describe_exit,
     stop_on_signals,
 )
@@ -149,6 +151,7 @@ def with_priority(specs: list[ChildSpec], setting: prio.Setting) -> list[ChildSp
 
 
 def main(argv: list[str] | None = None) -> int:
+    enable_stack_dumps()    # SIGUSR1: every thread's stack to stderr (a hung stop says where)
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if not args.params_file.is_file():
         print(f"bringup: no parameters file {args.params_file}", file=sys.stderr)
@@ -180,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bringup: {note}", flush=True)
     supervisor = Supervisor(specs, args.log_dir, restart=args.restart,
                             max_restarts=args.max_restarts, echo=args.echo)
-    with stop_on_signals():
+    # Deferred: a signal never raises inside a lock's critical section (logging, Popen,
+    # Event) of this thread; the supervisor's waits and the watch loop raise it instead.
+    with stop_on_signals(deferred=True):
         return _run(supervisor, args, mode)
 
 
@@ -228,6 +233,7 @@ def _watch(supervisor: Supervisor, client, args: argparse.Namespace) -> None:
     next_status = time.monotonic() + period
     recording = str(args.record) if args.record else ""
     while True:
+        check_stop()
         supervisor.check(args.ready_timeout,
                          on_event=lambda event: print(f"\nbringup: {event}", flush=True))
         if client is not None and time.monotonic() >= next_status:

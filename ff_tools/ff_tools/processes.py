@@ -6,6 +6,15 @@ the supervisor itself dies. Its output goes to ``<log_dir>/<name>.log``; the las
 kept to explain a death. A tool that starts children runs under :func:`stop_on_signals`, so
 SIGINT and SIGTERM unwind it through the ``finally`` that stops them, and
 :meth:`Supervisor.stop_all` finishes even if more signals arrive. No rclpy.
+
+A child's exit is read without a lock and without reaping it first (:meth:`Child.poll`): an
+exception that a signal handler raises in the middle (StopRequested, KeyboardInterrupt) can
+never leave it unseen. ``Popen.poll`` holds a lock around its ``waitpid``, and such an
+exception raised just after the lock's acquire keeps it held for good: every later
+``wait(timeout)`` then times out and ``wait()`` blocks forever (CI: bringup's SIGINT came
+inside it; sim_cell, long gone, "ignored SIGINT for 8 s, SIGTERM for 3 s", and bringup never
+returned from its stop). A child still there at the SIGKILL is first asked for its threads'
+stacks (:data:`ff_shutdown.stacks.DUMP_SIGNAL`), which go to its log and the supervisor's.
 """
 
 from __future__ import annotations
@@ -22,10 +31,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ff_shutdown.stacks import DUMP_SIGNAL
 from ff_tools import priority as prio
 
 log = logging.getLogger(__name__)
 _PR_SET_PDEATHSIG = 1
+KILL_WAIT = 10.0        # [s] a SIGKILLed child is reaped within this, or is named as stuck
+DUMP_WAIT = 2.0         # [s] longest wait for a child's stack dump before its SIGKILL
+DUMP_LINES = 400        # at most this many lines of a dump are repeated in our own log
 
 
 class SupervisorError(RuntimeError):
@@ -40,31 +53,66 @@ class StopRequested(KeyboardInterrupt):
 
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_deferred: list[dict] = []     # the deferred stop_on_signals blocks now open (innermost last)
 
 
 @contextlib.contextmanager
-def stop_on_signals():
+def stop_on_signals(deferred: bool = False):
     """Within the block, the first SIGINT or SIGTERM raises :class:`StopRequested`.
 
     Later ones are ignored, so a second Ctrl-C (or the SIGTERM a parent forwards after the
     terminal's SIGINT) cannot interrupt the clean-up that the first one started. The previous
     handlers come back on exit. Main thread only (Python runs signal handlers there).
+
+    Args:
+        deferred: the handler only records the signal, and :func:`check_stop` raises
+            StopRequested where it is called: the supervisor's waits (:meth:`Child.
+            wait_ready`, :meth:`Supervisor.start_all`, :meth:`Supervisor.check`) and the
+            caller's own loop. Without it the handler raises wherever the main thread is,
+            also inside the standard library between a lock's acquire and its release
+            (CPython bpo-29988; ``logging``, ``threading.Event``, ``subprocess``): that lock
+            then stays taken. A tool whose main thread only waits in such loops (bringup)
+            defers; one that runs long blocking code of its own takes the immediate raise.
+
+    Yields:
+        The list of the signal numbers that arrived (the first one, then the ignored ones
+        are not added).
     """
     requested: list[int] = []
+    state = {"requested": requested, "raised": False}
 
     def handler(signum, _frame) -> None:
         if requested:
             log.warning("%s ignored: already stopping", signal.Signals(signum).name)
             return
         requested.append(signum)
-        raise StopRequested(signal.Signals(signum).name)
+        if not deferred:
+            state["raised"] = True
+            raise StopRequested(signal.Signals(signum).name)
 
     previous = {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
+    if deferred:
+        _deferred.append(state)
     try:
         yield requested
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+        if deferred:
+            _deferred.remove(state)
+
+
+def check_stop() -> None:
+    """Raise :class:`StopRequested` here if a deferred :func:`stop_on_signals` block got its
+    first signal and has not raised it yet (a no-op outside such a block).
+
+    Raises:
+        StopRequested: once per block, naming the signal.
+    """
+    for state in reversed(_deferred):
+        if state["requested"] and not state["raised"]:
+            state["raised"] = True
+            raise StopRequested(signal.Signals(state["requested"][0]).name)
 
 
 @contextlib.contextmanager
@@ -139,6 +187,7 @@ class Child:
         self.starts = 0
         self.priority: prio.Applied | None = None   # what the last start's threads got
         self._reader: threading.Thread | None = None
+        self._reaped = False
 
     @property
     def name(self) -> str:
@@ -153,6 +202,7 @@ class Child:
         self.ready.clear()
         self.tail.clear()
         self.priority = None
+        self._reaped = False
         env = dict(os.environ)
         env.update(self.spec.env)
         env["PYTHONUNBUFFERED"] = "1"
@@ -190,7 +240,13 @@ class Child:
             SupervisorError: the child died first, or ``timeout`` [s] passed.
         """
         deadline = time.monotonic() + timeout
-        while not self.ready.wait(0.05):
+        # No Event.wait here: an exception raised by a signal handler inside it can leave
+        # the event's lock taken, and the reader thread then blocks on it for good.
+        while not self.ready.is_set():
+            check_stop()
+            time.sleep(0.02)
+            if self.ready.is_set():
+                break
             if self.poll() is not None:
                 raise SupervisorError(f"{self.name} died while starting: {self.reason()}")
             if time.monotonic() > deadline:
@@ -204,7 +260,40 @@ class Child:
                 self.priority.describe())
 
     def poll(self) -> int | None:
-        return self.proc.poll() if self.proc else None
+        """Return the child's Popen-style return code, or None while it runs.
+
+        Safe against an exception raised by a signal handler anywhere inside (see the module
+        docstring): the exit status is read without reaping (``waitid`` ``WNOWAIT``) and
+        stored before the child is reaped, and no lock is held.
+        """
+        proc = self.proc
+        if proc is None:
+            return None
+        if proc.returncode is None:
+            try:
+                code = exit_status(proc.pid)
+            except ChildProcessError:   # reaped by Popen itself (a caller's proc.wait())
+                return proc.returncode
+            if code is None:
+                return None
+            proc.returncode = code      # Popen's own wait()/poll() return it from now on
+        if not self._reaped:
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(proc.pid, os.WNOHANG)
+            self._reaped = True
+        return proc.returncode
+
+    def wait(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` [s] for the child to end; its return code, None if not."""
+        deadline = time.monotonic() + timeout
+        delay = 0.001
+        while (code := self.poll()) is None:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return None
+            time.sleep(min(delay, left))
+            delay = min(2.0 * delay, 0.02)
+        return code
 
     def output(self) -> str:
         """Return everything the child wrote so far (its log file)."""
@@ -228,12 +317,12 @@ class Child:
 
     def signal(self, sig: int) -> None:
         """Send ``sig`` to the child itself (not its group), if it still runs."""
-        if self.alive():
+        if self.poll() is None and self.proc is not None:   # not reaped: the pid is its
             with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
+                os.kill(self.proc.pid, sig)
 
     def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        return self.proc is not None and self.poll() is None
 
     def last_lines(self, count: int = 5) -> str:
         if self._reader is not None and self.poll() is not None:
@@ -248,30 +337,109 @@ class Child:
     def stop(self, timeout: float | None = None) -> int | None:
         """Stop the child: SIGINT, then SIGTERM, then SIGKILL of its process group.
 
+        Before the SIGKILL, a child that catches :data:`DUMP_SIGNAL` is asked for its
+        threads' stacks: they go to its log, and are repeated in this module's log (a
+        supervisor's output then says where the child was stuck).
+
         Args:
             timeout: time allowed after SIGINT [s] (default: the spec's ``stop_timeout``).
+
+        Returns:
+            The return code (negative: the signal that ended it); None if never started,
+            or still not reaped :data:`KILL_WAIT` s after its SIGKILL (logged as an error).
         """
         if self.proc is None:
             return None
         first = self.spec.stop_timeout if timeout is None else timeout
         for sig, wait in ((signal.SIGINT, first), (signal.SIGTERM, 3.0)):
-            if self.proc.poll() is not None:
+            if self.poll() is not None:
                 break
-            try:
-                self.proc.send_signal(sig)
-                self.proc.wait(wait)
-            except subprocess.TimeoutExpired:
+            self.signal(sig)
+            if self.wait(wait) is None:
                 log.warning("%s ignored %s for %.0f s", self.name, sig.name, wait)
-            except ProcessLookupError:
-                break
-        if self.proc.poll() is None:
+        if self.poll() is None:
+            self.dump_stacks()
             log.warning("%s killed", self.name)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.proc.pid, signal.SIGKILL)  # the child and anything it started
-        self.proc.wait()
+        code = self.wait(KILL_WAIT)
+        if code is None:
+            log.error("%s (pid %d) not gone %.0f s after SIGKILL: %s", self.name,
+                      self.proc.pid, KILL_WAIT, process_state(self.proc.pid))
         if self._reader is not None:
             self._reader.join(2.0)
-        return self.proc.returncode
+        return code
+
+    def dump_stacks(self, wait: float = DUMP_WAIT) -> bool:
+        """Ask the child for its threads' stacks (:data:`DUMP_SIGNAL`), if it catches it.
+
+        Waits until its log stops growing (at most ``wait`` [s]), then repeats the dump in
+        this module's log. Returns False, sending nothing, to a child that does not catch the
+        signal (it would end it) or that has ended.
+        """
+        if self.poll() is not None or not catches(self.proc.pid, DUMP_SIGNAL):
+            return False
+        start = _size(self.log_path)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.proc.pid, DUMP_SIGNAL)
+        deadline = time.monotonic() + wait
+        size, still_since = start, time.monotonic()
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            now_size = _size(self.log_path)
+            if now_size != size:
+                size, still_since = now_size, time.monotonic()
+            elif size > start and time.monotonic() - still_since >= 0.2:
+                break
+        with open(self.log_path, "rb") as logfile:
+            logfile.seek(start)
+            lines = logfile.read().decode(errors="replace").splitlines()[:DUMP_LINES]
+        log.warning("%s (pid %d) stacks before its SIGKILL (also in %s):\n%s", self.name,
+                    self.proc.pid, self.log_path, "\n".join(lines) or "(nothing written)")
+        return True
+
+
+def exit_status(pid: int) -> int | None:
+    """Return how child ``pid`` ended as a Popen return code, None while it runs.
+
+    The child is not reaped (``WNOWAIT``): asking again gives the same answer.
+
+    Raises:
+        ChildProcessError: ``pid`` is no (longer a) child of this process.
+    """
+    info = os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+    if info is None:
+        return None
+    return info.si_status if info.si_code == os.CLD_EXITED else -info.si_status
+
+
+def catches(pid: int, sig: int) -> bool:
+    """Return True if process ``pid`` has a handler for ``sig`` (its SigCgt in /proc)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) >> (int(sig) - 1) & 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
+def process_state(pid: int) -> str:
+    """Return the state line of /proc/<pid>/status (e.g. "D (disk sleep)"), or why not."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("State:"):
+                return "state " + line.split(":", 1)[1].strip()
+    except OSError as err:
+        return f"no /proc entry ({err.strerror})"
+    return "state unknown"
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 def wait_until(predicate, timeout: float, interval: float = 0.02) -> bool:
@@ -328,6 +496,7 @@ class Supervisor:
             SupervisorError: a child died or was not ready in time.
         """
         for child in self.children:
+            check_stop()
             child.start()
             if on_start is not None:
                 on_start(child)
@@ -344,6 +513,7 @@ class Supervisor:
             SupervisorError: a child died and may not be restarted (restarts off, or its
                 ``max_restarts`` used up), naming the child, its exit and its last output.
         """
+        check_stop()
         events: list[str] = []
 
         def tell(line: str) -> None:

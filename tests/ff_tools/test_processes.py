@@ -3,6 +3,8 @@ signals turn into one StopRequested and cannot interrupt the stop."""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import signal
 import sys
@@ -10,11 +12,16 @@ import threading
 
 import pytest
 
+from ff_shutdown.stacks import DUMP_SIGNAL
 from ff_tools.processes import (
+    Child,
     ChildSpec,
     StopRequested,
     Supervisor,
     SupervisorError,
+    catches,
+    check_stop,
+    exit_status,
     stop_on_signals,
 )
 from support import pid_gone, wait_until
@@ -107,3 +114,172 @@ def test_stop_all_finishes_when_signals_arrive_meanwhile(tmp_path):
     timer.join()
     assert codes == {"slow": 0}
     assert pid_gone(pid)
+
+
+# -- a signal's exception in the middle of the supervisor's own calls ---------------------------
+
+class _Alarm(Exception):
+    """What a signal handler raises at whatever bytecode the main thread is at."""
+
+
+def _raise_alarm(_signum, _frame) -> None:
+    raise _Alarm
+
+
+def _poll_under_alarms(child, rounds: int) -> None:
+    # Each round: an alarm 0.2-1.8 ms ahead, and child.alive() in a loop until its exception
+    # lands somewhere inside (the handler runs at the next bytecode boundary of this thread).
+    previous = signal.signal(signal.SIGALRM, _raise_alarm)
+    try:
+        for k in range(rounds):
+            try:
+                signal.setitimer(signal.ITIMER_REAL, 0.0002 + 0.0002 * (k % 9))
+                while True:
+                    child.alive()
+            except _Alarm:
+                pass
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _stop_in_thread(child, timeout: float) -> list:
+    result: list = []
+    stopper = threading.Thread(target=lambda: result.append(child.stop(timeout)), daemon=True)
+    stopper.start()
+    stopper.join(30.0)      # Popen.wait() behind a lock left taken would block for ever
+    return result
+
+
+def test_an_exception_raised_inside_poll_never_hides_the_childs_exit(tmp_path):
+    # CI (bringup): the SIGINT's StopRequested came inside Popen.poll, just after it took
+    # its waitpid lock; the lock stayed taken, sim_cell (long gone) "ignored SIGINT for 8 s,
+    # SIGTERM for 3 s", and bringup then waited for ever. Here the exception lands at every
+    # point of Child.poll, while the child runs and as it exits: its exit code still comes.
+    spec = ChildSpec("worker", [sys.executable, "-c", "import time\nprint('up', flush=True)\n"
+                                "time.sleep(0.4)\nraise SystemExit(3)"], "up")
+    child = Child(spec, tmp_path)
+    child.start()
+    try:
+        child.wait_ready(20.0)
+        _poll_under_alarms(child, 1500)       # ~1.5 s: over the exit at 0.4 s
+        assert wait_until(lambda: child.poll() is not None, 10.0), "exit never seen"
+        assert child.poll() == 3 and not child.alive()
+        assert _stop_in_thread(child, 5.0) == [3]
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGKILL)
+    assert pid_gone(child.pid)
+
+
+def test_an_exception_raised_inside_poll_does_not_slow_the_stop_of_a_running_child(tmp_path):
+    spec = ChildSpec("sleeper", [sys.executable, "-c", "import time\nprint('up', flush=True)\n"
+                                 "time.sleep(60)"], "up")
+    child = Child(spec, tmp_path)
+    child.start()
+    try:
+        child.wait_ready(20.0)
+        _poll_under_alarms(child, 500)
+        assert child.alive()
+        # the SIGINT ends it (its KeyboardInterrupt), not the SIGKILL
+        assert _stop_in_thread(child, 10.0) == [-signal.SIGINT]
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGKILL)
+    assert "KeyboardInterrupt" in child.output()
+
+
+def test_a_deferred_stop_raises_at_the_supervisors_wait_not_in_the_handler(tmp_path):
+    never = ChildSpec("never", [sys.executable, "-c", "import time\ntime.sleep(60)"], "ready")
+    supervisor = Supervisor([never], tmp_path)
+    reached = []
+    try:
+        with pytest.raises(StopRequested, match="SIGINT"), \
+                stop_on_signals(deferred=True) as requested:
+            os.kill(os.getpid(), signal.SIGINT)
+            threading.Event().wait(0.2)     # the handler does not raise in here ...
+            reached.append("after the wait")
+            os.kill(os.getpid(), signal.SIGTERM)     # ... later signals are ignored ...
+            threading.Event().wait(0.2)
+            reached.append("after the second")
+            supervisor.start_all(ready_timeout=20)   # ... the supervisor raises it
+    finally:
+        codes = supervisor.stop_all()
+    assert reached == ["after the wait", "after the second"]
+    assert requested == [signal.SIGINT]
+    assert codes == {"never": None}     # raised before the child started
+    check_stop()                        # outside the block: nothing to raise
+
+
+def test_a_deferred_stop_ends_a_wait_for_a_child_that_is_not_ready(tmp_path):
+    never = ChildSpec("never", [sys.executable, "-c", "import time\ntime.sleep(60)"], "ready")
+    supervisor = Supervisor([never], tmp_path)
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+    try:
+        with pytest.raises(StopRequested, match="SIGTERM"), stop_on_signals(deferred=True):
+            timer.start()
+            supervisor.start_all(ready_timeout=60)
+    finally:
+        timer.join()
+        pid = supervisor.child("never").pid
+        codes = supervisor.stop_all()
+    assert codes == {"never": -signal.SIGINT}       # it was running: stopped by the SIGINT
+    assert pid_gone(pid)
+
+
+STUCK = ("import signal, sys, time\n"
+         "from ff_shutdown.stacks import enable_stack_dumps\n"
+         "enable_stack_dumps()\n"
+         "for sig in (signal.SIGINT, signal.SIGTERM):\n"
+         "    signal.signal(sig, signal.SIG_IGN)\n"
+         "def stuck_in_its_cleanup():\n"
+         "    print('stuck', flush=True)\n"
+         "    while True:\n"
+         "        time.sleep(0.05)\n"
+         "stuck_in_its_cleanup()\n")
+
+
+def test_a_child_that_ignores_the_stop_gives_its_stacks_before_the_sigkill(tmp_path, caplog):
+    child = Child(ChildSpec("stuck", [sys.executable, "-c", STUCK], "stuck"), tmp_path)
+    child.start()
+    try:
+        child.wait_ready(20.0)
+        assert catches(child.pid, DUMP_SIGNAL)
+        with caplog.at_level(logging.WARNING, logger="ff_tools.processes"):
+            code = child.stop(0.5)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGKILL)
+    assert code == -signal.SIGKILL
+    out = child.output()
+    assert "most recent call first" in out and "in stuck_in_its_cleanup" in out, out
+    said = caplog.text
+    assert "stuck ignored SIGINT" in said and "stuck ignored SIGTERM" in said, said
+    assert "stacks before its SIGKILL" in said and "in stuck_in_its_cleanup" in said, said
+
+
+def test_a_child_without_the_dump_handler_gets_no_dump_signal(tmp_path):
+    plain = STUCK.replace("enable_stack_dumps()\n", "")
+    child = Child(ChildSpec("plain", [sys.executable, "-c", plain], "stuck"), tmp_path)
+    child.start()
+    try:
+        child.wait_ready(20.0)
+        assert not catches(child.pid, DUMP_SIGNAL)
+        assert not child.dump_stacks()
+        assert child.alive()                # SIGUSR1 would have ended it
+        code = child.stop(0.3)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGKILL)
+    assert code == -signal.SIGKILL          # by the SIGKILL, not by SIGUSR1
+
+
+def test_exit_status_is_read_without_reaping_the_child(tmp_path):
+    child = Child(ChildSpec("quick", [sys.executable, "-c", "raise SystemExit(7)"]), tmp_path)
+    child.start()
+    assert wait_until(lambda: exit_status(child.pid) is not None, 20.0)
+    assert exit_status(child.pid) == 7 and exit_status(child.pid) == 7     # still there
+    assert child.poll() == 7
+    with pytest.raises(ChildProcessError):
+        exit_status(child.pid)              # reaped by the poll
+    assert child.poll() == 7 and child.proc.wait(1.0) == 7
