@@ -14,6 +14,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>ff_params</exec_depend>
+  <exec_depend>ff_shutdown</exec_depend>
   <exec_depend>kawasaki_bridge</exec_depend>
   <exec_depend>netft_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

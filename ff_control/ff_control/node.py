@@ -43,7 +43,7 @@ from ff_control.loop import MODE_POSITION, Reason
 from ff_control.sensing import Pipeline, SensingNode
 from ff_interfaces.action import ForceFeedback
 from ff_params.ros import declare as declare_parameters
-from ff_shutdown import StopSignals
+from ff_shutdown import StopSignals, enable_stack_dumps
 
 READY_PERIOD = 0.05     # [s] readiness check until "ff_control ready"
 EXIT_CRASH = 3          # exit code after an uncaught exception (the robot was held)
@@ -431,6 +431,7 @@ def main(args=None) -> int:
     stops the goal (holding the robot), the threads end, and only then do the nodes and the
     context go.
     """
+    enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
     control = sensing = emergency = executor = spinner = gc_trace = None

@@ -20,9 +20,10 @@ from typing import Any
 import rclpy
 from geometry_msgs.msg import TransformStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
@@ -30,8 +31,10 @@ from tf2_msgs.msg import TFMessage
 from ff_control.description import BASE_FRAME, Transform, TreeTransforms, check_tool_tip, urdf
 from ff_control.errors import KinematicsError, ParameterError
 from ff_control.kinematics import JOINT_NAMES, SENSOR_YAW, Kinematics, KinematicsCorrection
+from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 
 NODE_NAME = "state_publisher"
+SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 TF_DEPTH = 100  # tf2's own listener queue depth
@@ -146,9 +149,17 @@ class StatePublisher(Node):
 
 
 def main(args=None) -> int:
-    """Run the node until Ctrl-C; 2 if its parameters are invalid."""
-    rclpy.init(args=args)
-    node = None
+    """Run the node until SIGINT/SIGTERM; 2 if its parameters are invalid.
+
+    rclpy's own signal handler is not installed: it shut the context down while a message
+    was being taken (a RuntimeError out of the spin, exit 1, seen in test_bringup). A signal
+    only sets a flag (:class:`ff_shutdown.StopSignals`); the spin loop ends, then the
+    executor, the node and last the context go.
+    """
+    enable_stack_dumps()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
+    node = executor = None
     try:
         try:
             node = StatePublisher()
@@ -157,11 +168,16 @@ def main(args=None) -> int:
             return 2
         node.get_logger().info(f"{NODE_NAME} ready: /robot_description, /tf_static, /tf "
                                f"from {BASE_FRAME}")
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
         print(f"{NODE_NAME} ready", flush=True)
-        rclpy.spin(node)
+        signals.spin(executor, SIGNAL_POLL)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -23,6 +23,10 @@ import signal
 
 #: The signals that stop a node: Ctrl-C and a supervisor's SIGINT, then its SIGTERM.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: [s] a node's clean-up limit (:meth:`StopSignals.start_cleanup`): below the 8 s a
+#: supervisor waits after its SIGINT (``ff_tools.processes.ChildSpec.stop_timeout``), so a
+#: stuck clean-up ends itself with every thread's stack before the SIGTERM and SIGKILL.
+CLEANUP_LIMIT = 6.0
 
 
 class StopSignals:

@@ -194,25 +194,32 @@ def run_node(port: int) -> int:
     """Serve the cell's DDS graph until SIGINT/SIGTERM."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 
     from .live_node import LiveNode
+
+    enable_stack_dumps()
 
     try:
         live = LiveServer(port)
     except LiveError as err:
         print(f"live_view: {err}", file=sys.stderr, flush=True)
         return 2
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()     # a flag, not rclpy's KeyboardInterrupt inside the executor
     node = LiveNode(live)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     print(f"live_view ready: {live.url} (Foxglove: open connection, Foxglove WebSocket)",
           flush=True)
     try:
-        executor.spin()
+        signals.spin(executor, 0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
         executor.shutdown()
         node.destroy_node()
         live.close()

@@ -394,7 +394,7 @@ class Child:
         with open(self.log_path, "rb") as logfile:
             logfile.seek(start)
             lines = logfile.read().decode(errors="replace").splitlines()[:DUMP_LINES]
-        log.warning("%s (pid %d) stacks before its SIGKILL (also in %s):\n%s", self.name,
+        log.warning("%s (pid %d) threads' stacks (also in %s):\n%s", self.name,
                     self.proc.pid, self.log_path, "\n".join(lines) or "(nothing written)")
         return True
 

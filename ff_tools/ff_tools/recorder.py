@@ -39,6 +39,10 @@ from .bag import BagError, BagWriter, recover
 # Parameter events and node logs are not experiment data; name them to record them.
 DEFAULT_EXCLUDE = r"^/(parameter_events|rosout)$"
 DRAIN_LIMIT = 1000  # messages taken per callback before the executor serves others
+SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
+#: [s] the stop's limit: the bag's last chunk and summary written; below the 20 s a
+#: supervisor gives the recorder (ff_tools.cell), so a stuck finalise names itself first.
+CLEANUP_LIMIT = 15.0
 
 
 def is_hidden(topic: str) -> bool:
@@ -217,9 +221,20 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Record until SIGINT/SIGTERM (the bag is finalised, exit 0), or ``--recover`` a bag."""
+    """Record until SIGINT/SIGTERM (the bag is finalised, exit 0), or ``--recover`` a bag.
+
+    A signal only sets a flag (:class:`ff_shutdown.StopSignals`, not rclpy's handler, whose
+    KeyboardInterrupt could fire inside a write with the bag's lock taken); the spin loop
+    ends and the bag is finalised within :data:`CLEANUP_LIMIT` (past it: every thread's
+    stack to the log, exit 1).
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from ff_shutdown import StopSignals, enable_stack_dumps
+
+    enable_stack_dumps()
 
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.recover:
@@ -236,17 +251,19 @@ def main(argv: list[str] | None = None) -> int:
     except BagError as err:
         print(f"record: {err}", file=sys.stderr)
         return 2
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
     node = Recorder(writer, topics=args.topics or None, exclude=args.exclude,
                     include_hidden=args.include_hidden_topics)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     print(f"recorder ready: {args.bag}", flush=True)
     try:
-        executor.spin()
+        signals.spin(executor, SIGNAL_POLL)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
         info = writer.close()
         print(node.summary(), flush=True)
         print(f"recorder: {info['message_count']} messages in {writer.path}", flush=True)

@@ -46,7 +46,7 @@ from ff_interfaces.action import Move
 from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from ff_params.ros import declare as declare_parameters
-from ff_shutdown import StopSignals
+from ff_shutdown import StopSignals, enable_stack_dumps
 from kawasaki_bridge import limits, trace
 from kawasaki_bridge import params as bridge_params
 from kawasaki_bridge import protocol as p
@@ -644,6 +644,7 @@ def main(args: list[str] | None = None) -> int:
     ends, the I/O thread stops (pending commands fail, running goals end), then the
     executor, the node and last the context go.
     """
+    enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
     node = stream = None

@@ -29,10 +29,12 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from ff_cdr import CdrError, WrenchStampedPacker
 from ff_params.ros import declare as declare_parameters
+from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 from netft_node import params as P
 from netft_node import rdt, trace
 from netft_node.calibration import Calibration, fetch_calibration
@@ -42,6 +44,7 @@ from netft_node.kalman import WrenchKalman
 from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
 
 NODE_NAME = "netft_node"
+SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
 
 
@@ -385,8 +388,18 @@ class NetFTNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
+    """Run netft_node until SIGINT/SIGTERM; 2 if its parameters are invalid.
+
+    rclpy's own signal handler is not installed: it shuts the context down at the signal,
+    while the receiver thread still publishes, and its KeyboardInterrupt fires at any
+    bytecode of the main thread, also inside the executor with a lock taken. Here a signal
+    only sets a flag (:class:`ff_shutdown.StopSignals`); the spin loop ends, then the
+    executor, the receiver (in ``destroy_node``), the node and last the context go.
+    """
+    enable_stack_dumps()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
+    node = executor = None
     try:
         try:
             node = NetFTNode()
@@ -399,14 +412,16 @@ def main(args: list[str] | None = None) -> int:
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         print("netft_node ready", flush=True)
-        executor.spin()
+        received = signals.spin(executor, SIGNAL_POLL)
+        if received is not None:
+            node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
         if node is not None:
-            try:
-                node.destroy_node()
-            except KeyboardInterrupt:  # a second SIGINT during clean-up
-                node.receiver.stop()
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0

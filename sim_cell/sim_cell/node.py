@@ -30,8 +30,10 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from ff_params.ros import declare
+from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 from sim_cell import d71_config
 from sim_cell.d71_backend import make_d71
 from sim_cell.d71_config import BACKENDS, CONFIG_FIELDS, D71Config
@@ -44,6 +46,7 @@ NODE_NAME = "sim_cell"
 FLAG_PARAMS = {"host": "host", "d71_port": "d71_port", "netft_port": "netft_port",
                "http_port": "http_port", "d71": "d71_backend"}
 D71_NAMES = {param.name for param in d71_config.PARAMETERS}
+SIGNAL_POLL = 0.1   # [s] the spin loop looks at the stop flag this often
 
 
 class SimCellNode(Node):
@@ -266,10 +269,22 @@ def parse_flags(argv: list[str]) -> dict[str, object]:
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the simulated cell until SIGINT/SIGTERM; 2 if its parameters are invalid.
+
+    rclpy's own signal handler is not installed: its KeyboardInterrupt fires at any bytecode
+    of the main thread, also inside the executor or the thread pool with a lock taken (the
+    interpreter's join of the pool's workers at exit then never ends), and it shuts the
+    context down while callbacks still run. Here a signal only sets a flag
+    (:class:`ff_shutdown.StopSignals`); the spin loop ends, then the executor, the emulators
+    (their threads joined), the node and last the context go, within ``CLEANUP_LIMIT``
+    (past it every thread's stack goes to the log and the process exits 1).
+    """
+    enable_stack_dumps()
     argv = sys.argv if args is None else args
     flags = parse_flags(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node = None
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
+    node = executor = None
     try:
         node = SimCellNode(flags)
         executor = MultiThreadedExecutor(num_threads=2)
@@ -277,13 +292,18 @@ def main(args: list[str] | None = None) -> int:
         backend = getattr(node.d71, "description", "emulator")
         node.get_logger().info(f"D71 {backend} on {node.d71.host}:{node.d71.port}")
         print("sim_cell ready", flush=True)
-        executor.spin()
+        received = signals.spin(executor, SIGNAL_POLL)
+        if received is not None:
+            node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SimCellError as err:
         print(f"sim_cell: {err}", file=sys.stderr, flush=True)
         return 2
     finally:
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -255,7 +255,7 @@ def test_a_child_that_ignores_the_stop_gives_its_stacks_before_the_sigkill(tmp_p
     assert "most recent call first" in out and "in stuck_in_its_cleanup" in out, out
     said = caplog.text
     assert "stuck ignored SIGINT" in said and "stuck ignored SIGTERM" in said, said
-    assert "stacks before its SIGKILL" in said and "in stuck_in_its_cleanup" in said, said
+    assert "threads' stacks" in said and "in stuck_in_its_cleanup" in said, said
 
 
 def test_a_child_without_the_dump_handler_gets_no_dump_signal(tmp_path):
