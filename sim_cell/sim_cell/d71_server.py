@@ -30,6 +30,7 @@ import threading
 import time
 from dataclasses import replace
 
+from ff_shutdown.stacks import join_or_dump
 from kawasaki_bridge import protocol as p
 from sim_cell import arrival as arrival_stamp
 from sim_cell import d71_motion
@@ -194,8 +195,7 @@ class D71Emulator:
             self._close(conn, "emulator stopping")
         if self._listener:
             self._listener.close()
-        for t in self._threads:
-            t.join(timeout=2.0)
+        join_or_dump(self._threads, 2.0)    # a task that does not end is named, with stacks
         self.wire_log.close()
 
     # --- receive task -------------------------------------------------------------------

@@ -19,6 +19,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 
+from ff_shutdown.stacks import join_or_dump
 from netft_node import rdt
 from sim_cell.errors import SimCellError
 from sim_cell.netft_box import NetFTBox
@@ -52,6 +53,7 @@ class NetFTEmulator(NetFTBox):
         self.host = host
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._http_thread: threading.Thread | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_IP, IP_RECVERR, 1)
@@ -81,19 +83,22 @@ class NetFTEmulator(NetFTBox):
         self._thread = threading.Thread(target=self._run, name="netft-emulator", daemon=True)
         self._thread.start()
         if self._http is not None:
-            threading.Thread(target=self._http.serve_forever, kwargs={"poll_interval": 0.1},
-                             name="netft-http", daemon=True).start()
+            self._http_thread = threading.Thread(
+                target=self._http.serve_forever, kwargs={"poll_interval": 0.1},
+                name="netft-http", daemon=True)
+            self._http_thread.start()
         _log.info("Net F/T emulator: RDT udp://%s:%d, %g Hz; XML %s", self.host, self.port,
                   self.rate, f"http://{self.host}:{self.http_port}/netftapi2.xml"
                   if self._http else "off")
 
     def stop(self) -> None:
-        """Stop both servers and close their sockets."""
+        """Stop both servers and close their sockets (also if never started)."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-        if self._http is not None:
+        if self._http is not None and self._http_thread is not None:
+            # shutdown() waits for serve_forever's loop to end: never, if it never ran
             self._http.shutdown()
+        join_or_dump([t for t in (self._thread, self._http_thread) if t is not None], 2.0)
+        if self._http is not None:
             self._http.server_close()
         self.sock.close()
 

@@ -2,6 +2,7 @@
 
 import math
 import socket
+import threading
 import time
 
 import numpy as np
@@ -263,3 +264,25 @@ def test_constructor_limits():
         NetFTEmulator(lambda: WRENCH, port=0, http_port=None, buffer_size=41)
     with pytest.raises(ParameterError, match="sensor_rate"):
         NetFTEmulator(lambda: WRENCH, port=0, http_port=None, rate=0)
+
+
+def test_an_emulator_that_never_started_stops_and_frees_its_ports():
+    # http.server's shutdown() waits for serve_forever's loop: for ever if it never ran.
+    em = NetFTEmulator(lambda: WRENCH, port=0, http_port=0, noise=False)
+    ports = (em.port, em.http_port)
+    stopper = threading.Thread(target=em.stop, daemon=True)
+    stopper.start()
+    stopper.join(10.0)
+    assert not stopper.is_alive(), "stop() of a never-started emulator did not return"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+        udp.bind(("127.0.0.1", ports[0]))
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
+        tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        tcp.bind(("127.0.0.1", ports[1]))
+
+
+def test_a_started_emulator_stops_with_both_its_threads_ended(emulator):
+    em = emulator(http_port=0)
+    assert fetch_calibration("127.0.0.1", em.http_port, timeout=5.0) is not None
+    em.stop()
+    assert not em._thread.is_alive() and not em._http_thread.is_alive()

@@ -30,6 +30,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
+from ff_shutdown.stacks import join_or_dump
 from sim_cell.as_lang import ast as A
 from sim_cell.as_lang import profile as P
 from sim_cell.as_lang import values as V
@@ -426,9 +427,9 @@ class Interpreter:
             task.abort(hard=True)
         self.motion.brake()
         self.tcp.close_all()
-        for task in list(self.tasks.values()):
-            if task.thread is not threading.current_thread():
-                task.thread.join(2.0)
+        # a task that does not end is named, with every thread's stack
+        join_or_dump([task.thread for task in list(self.tasks.values())
+                      if task.thread is not threading.current_thread()], 2.0)
 
     def task_status(self, number: int) -> int:
         """TASK(n): 1 running, 2 held (robot program after HOLD), 0 not running
