@@ -36,6 +36,7 @@ netft_node:
     publish_rate: 500.0
     receive_timeout: 0.1              # [s] no record for this long: data stale
     wake_margin_max: 0.001            # [s] longest wait past a due record: CPU vs latency
+    wake_lead: 0.0005                 # [s] wake before the due record, read it on arrival
     restart_min: 0.1                  # [s] stream restart back-off, doubling
     restart_max: 2.0                  # [s]
     buffered: false                   # request buffered (0x0003) instead of real-time (0x0002)

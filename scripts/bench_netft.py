@@ -15,7 +15,7 @@ starts ``python -m netft_node`` as its own process against it, and measures over
 
 Usage: ``./run py scripts/bench_netft.py [--rate 7000] [--duration 30] [--kalman]
 [--publish-rate 500] [--subscriber reliable|sensor] [--trace] [--wake-margin-max S]
-[--json FILE]``. CPU is also given per 1000 records (load-independent), with the busiest
+[--wake-lead S] [--json FILE]``. CPU is also given per 1000 records (load-independent), with the busiest
 threads of the node and their voluntary context switches per second.
 """
 
@@ -41,6 +41,7 @@ def main() -> int:
     parser.add_argument("--trace", action="store_true",
                         help="NETFT_NODE_TRACE on: record arrival -> published latency")
     parser.add_argument("--wake-margin-max", type=float, help="[s] node parameter")
+    parser.add_argument("--wake-lead", type=float, help="[s] node parameter (0: off)")
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
     args = parser.parse_args()
     result = run(args)

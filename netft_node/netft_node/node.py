@@ -103,6 +103,7 @@ class NetFTNode(Node):
             p.restart_min, p.restart_max, buffered=p.buffered)
         self.receiver.stamp_arrivals = self._trace is not None
         self.receiver.margin = WakeMargin(ceiling_s=p.wake_margin_max)
+        self.receiver.wake_lead = p.wake_lead
         self.get_logger().info(
             f"Net F/T at {p.sensor_host}:{p.rdt_port}, calibration "
             + (f"from http://{p.sensor_host}:{p.http_port}/netftapi2.xml"

@@ -44,6 +44,11 @@ PARAMETERS: tuple[Param, ...] = (
               "[s] most the receiver sleeps past the record that completes an average (a "
               "learnt margin for late or bursty records): lower, less latency, more wake-ups",
               0.0, 0.01),
+    ParamSpec("wake_lead", 0.0005,
+              "[s] the receiver wakes this long before the record that completes an average "
+              "is due on the sensor's schedule and waits for it in poll, reading it as it "
+              "arrives (at most 0.9 of a record period; 0: sleep past it by the learnt "
+              "margin, one wake-up fewer per message)", 0.0, 0.01),
     ParamSpec("restart_min", 0.1, "[s] first stream re-request back-off, doubling", 0.01,
               60.0),
     ParamSpec("restart_max", 2.0, "[s] longest back-off", 0.01, 600.0),
@@ -92,6 +97,7 @@ class NetFTParams:
     publish_rate: float
     receive_timeout: float
     wake_margin_max: float
+    wake_lead: float
     restart_min: float
     restart_max: float
     buffered: bool

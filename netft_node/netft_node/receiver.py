@@ -104,7 +104,9 @@ class ReceiverListener(Protocol):
     # ``NetFTReceiver.record_rate`` set, the receiver then sleeps until they are due (plus
     # a learnt margin, :class:`WakeMargin`) instead of ``batch_interval``: one wake-up per
     # published message rather than one per millisecond, and the record that completes an
-    # average is read soon after it arrives.
+    # average is read soon after it arrives. With ``NetFTReceiver.wake_lead`` set it wakes
+    # that long before the record is due on the sensor's own schedule
+    # (:class:`RecordSchedule`) and waits for it in poll: read as it arrives.
 
 
 @dataclass
@@ -184,7 +186,19 @@ class NetFTReceiver:
         # wake-up then does not delay the next one too (see :func:`sleep_for_records`).
         self.anchor_wakes = True
         self._arrival_ns = 0         # kernel arrival of the last datagram read [ns, system]
+        self._last_sequence = 0      # rdt_sequence of the last record read
         self.margin = WakeMargin()
+        # [s] > 0: wake this long before the record that completes the listener's next
+        # output is due on the sensor's schedule (learnt from the arrival stamps) and wait
+        # for it in poll, so it is read on arrival (one more wake-up per output); 0: sleep
+        # until it is due plus the learnt margin (a late or bursty record then waits).
+        self.wake_lead = 0.0
+        self.schedule = RecordSchedule()
+        # Woken ahead of a wanted record, the records read before it stay in the buffer
+        # undecoded until it comes (one decode and one delivery per output, as without the
+        # lead): bytes held, and the records the listener wanted when the wait began.
+        self._held = 0
+        self._hold_for = 0
         self._rate_window: deque[tuple[float, int]] = deque()
         self._rate_sum = 0          # records in the window after its first entry
         self._bad_log_time = -1e9
@@ -286,6 +300,7 @@ class NetFTReceiver:
         if self._stop.is_set():
             return
         self._tracker.restart()
+        self.schedule.reset()       # a new stream may number its records afresh
         try:
             self.send(self.start_command)
         except NetFTError as err:
@@ -331,6 +346,7 @@ class NetFTReceiver:
             now = self._clock()
             silence = now - last_rx
             if silence > self.receive_timeout:
+                self._held = self._hold_for = 0     # never mix old records into new output
                 if not announced_stale:
                     stale, announced_stale = True, True
                     with self._stats_lock:
@@ -341,7 +357,7 @@ class NetFTReceiver:
                     self._request_stream()
                     next_restart = now + backoff
                     backoff = min(2 * backoff, self.restart_max)
-            elif early:
+            elif early or self._held:
                 pass    # the wanted record is late: poll wakes at the next datagram, no margin
             elif (n or polled) and self.batch_interval > 0:
                 # Let a few more datagrams queue up: fewer wake-ups, same records. Wait for
@@ -351,10 +367,13 @@ class NetFTReceiver:
                 wanted = self._wanted() if n else 0
                 if wanted and self.record_rate > 0:
                     expected = wanted
-                    age = (time.time_ns() - self._arrival_ns) * 1e-9 if self._arrival_ns \
-                        else None
-                    rest = sleep_for_records(wanted, self.margin.records, self.record_rate,
-                                             now - t_wake, age, check)
+                    rest = self._sleep_before(wanted, check) if self.wake_lead > 0 else None
+                    self._hold_for = wanted if rest is not None else 0
+                    if rest is None:
+                        age = (time.time_ns() - self._arrival_ns) * 1e-9 \
+                            if self._arrival_ns else None
+                        rest = sleep_for_records(wanted, self.margin.records,
+                                                 self.record_rate, now - t_wake, age, check)
                 else:
                     rest = self.batch_interval - (now - t_wake)
                 if rest > _SHORT_SLEEP:
@@ -364,10 +383,17 @@ class NetFTReceiver:
                 slept = True
 
     def _drain(self, t_receive: float) -> int:
-        """Read every waiting datagram; decode and deliver the valid ones. Return records."""
+        """Read every waiting datagram; decode and deliver the valid ones. Return the
+        records read.
+
+        While the receiver waits for a record it woke ahead of (``_hold_for``), fewer
+        records than that stay in the buffer, read but not decoded nor delivered, and are
+        delivered with the one that completes them.
+        """
         buf_end = len(self._buf) - (rdt.MAX_DATAGRAM_SIZE + 1)
         view, sock = self._view, self.sock
-        off = datagrams = bad = refused = 0
+        off = start = self._held
+        datagrams = bad = refused = 0
         limit = rdt.MAX_DATAGRAM_SIZE + 1
         last_bad = ""
         while off <= buf_end:
@@ -391,13 +417,21 @@ class NetFTReceiver:
                 continue
             off += size
         n = off // rdt.RECORD_SIZE
+        read = (off - start) // rdt.RECORD_SIZE
         if bad:
             self._log_bad(last_bad, bad)
+        if n and n < self._hold_for and off <= buf_end:
+            self._held = off
+            if datagrams or refused:
+                with self._stats_lock:
+                    self._count_datagrams(datagrams, bad, refused, last_bad)
+            return read
         if not n:
             if datagrams or refused:
                 with self._stats_lock:
                     self._count_datagrams(datagrams, bad, refused, last_bad)
             return 0
+        self._held = self._hold_for = 0
         wrench, status, seq = rdt.decode_batch(self._buf, n, self._scale)
         self._tracker.update(seq)
         worst = int(np.bitwise_or.reduce(status))
@@ -409,9 +443,12 @@ class NetFTReceiver:
             s.rate = self._update_rate(t_receive, n)
         arrival = last_arrival_ns(sock) if self.stamp_arrivals or self.anchor_wakes else 0
         self._arrival_ns = arrival if self.anchor_wakes else 0
+        self._last_sequence = int(seq[-1])
+        if arrival and self.wake_lead > 0 and self.record_rate > 0:
+            self.schedule.observe(self._last_sequence, arrival, self.record_rate)
         self._listener.on_batch(WrenchBatch(wrench, status, seq, t_receive, worst,
                                             arrival if self.stamp_arrivals else 0))
-        return n
+        return read
 
     def _count_datagrams(self, datagrams: int, bad: int, refused: int, last_bad: str
                          ) -> ReceiverStats:
@@ -428,9 +465,21 @@ class NetFTReceiver:
         wanted = getattr(self._listener, "records_wanted", None)
         return int(wanted()) if wanted is not None else 0
 
+    def _sleep_before(self, wanted: int, longest: float) -> float | None:
+        """The sleep until ``wake_lead`` before the ``wanted``-th record from the last one
+        read is due on the sensor's schedule [s] (<= 0: wait in poll now); None when the
+        schedule is not known yet (no arrival stamps)."""
+        due = self.schedule.due_ns(self._last_sequence + wanted)
+        if due is None:
+            return None
+        return sleep_before_record(due, time.time_ns(), self.wake_lead, self.record_rate,
+                                   longest)
+
     def _count_wake(self, early: bool) -> None:
-        # After a sleep for the listener's records: fewer came than it waited for.
-        self.margin.observe(early, self.record_rate)
+        # After a sleep for the listener's records: fewer came than it waited for. Woken
+        # ahead of the record on purpose (wake_lead), the margin past it is not used.
+        if self.wake_lead <= 0:
+            self.margin.observe(early, self.record_rate)
         with self._stats_lock:
             self._stats.due_wakes += 1
             self._stats.early_wakes += early
@@ -475,6 +524,73 @@ def sleep_for_records(wanted: int, margin_records: float, record_rate: float,
     if arrival_age is not None and 0.0 <= arrival_age <= longest:
         return min(due - arrival_age, longest)
     return min(due, longest) - since_wake
+
+
+def sleep_before_record(due_ns: int, now_ns: int, lead: float, record_rate: float,
+                        longest: float) -> float:
+    """How long the receiver sleeps to wake ``lead`` [s] before a record due at ``due_ns``
+    [ns, system clock; now ``now_ns``] (<= 0: wait for it in poll now).
+
+    The lead is at most 0.9 of a record period (``record_rate`` [Hz]): woken earlier, the
+    record before it would end the poll, a wake-up for nothing. Never longer than
+    ``longest`` [s].
+    """
+    lead = min(lead, 0.9 / record_rate)
+    return min((due_ns - now_ns) * 1e-9 - lead, longest)
+
+
+class RecordSchedule:
+    """When the sensor's records arrive on time, learnt from kernel arrival stamps.
+
+    A sensor samples on its own clock: record ``s`` is sent at ``phase + s / rate``. A
+    record is late, never early (network and scheduler jitter, a sender that catches up in
+    bursts only add), so the phase is the smallest ``arrival - s / rate`` seen. It is kept
+    per bucket of ``window_s / buckets`` and taken over the last ``window_s``: a sensor
+    clock that drifts against the PC's is followed within a window, and a restarted stream
+    (numbered afresh) replaces the old one after one window (:meth:`reset` at once).
+
+    Args:
+        window_s: how far back the earliest arrival is looked for [s].
+        buckets: how many parts the window is kept in.
+    """
+
+    def __init__(self, window_s: float = 0.25, buckets: int = 5) -> None:
+        if window_s <= 0 or buckets < 1:
+            raise ValueError(f"bad record schedule window: {window_s} s in {buckets} buckets")
+        self._bucket_ns = max(1, int(window_s * 1e9 / buckets))
+        self._buckets: deque[tuple[int, int]] = deque(maxlen=buckets)  # (bucket, phase ns)
+        self._rate = 0.0
+        self._period_ns = 0.0
+
+    def reset(self) -> None:
+        """Forget the phase (a new stream)."""
+        self._buckets.clear()
+
+    def observe(self, sequence: int, arrival_ns: int, record_rate: float) -> None:
+        """Account for record ``sequence`` that arrived at ``arrival_ns`` [ns, system
+        clock] at the nominal ``record_rate`` [Hz] (another rate: the phase starts afresh).
+        """
+        if record_rate != self._rate:
+            self._rate, self._period_ns = record_rate, 1e9 / record_rate
+            self._buckets.clear()
+        phase = arrival_ns - round(sequence * self._period_ns)
+        bucket = arrival_ns // self._bucket_ns
+        buckets = self._buckets
+        if buckets and buckets[-1][0] == bucket:
+            if phase < buckets[-1][1]:
+                buckets[-1] = (bucket, phase)
+        else:
+            buckets.append((bucket, phase))
+
+    def due_ns(self, sequence: int) -> int | None:
+        """When record ``sequence`` arrives if on time [ns, system clock]; None before any
+        record was observed."""
+        buckets = self._buckets
+        if not buckets:
+            return None
+        newest = buckets[-1][0]
+        phase = min(p for b, p in buckets if newest - b < buckets.maxlen)
+        return phase + round(sequence * self._period_ns)
 
 
 class WakeMargin:

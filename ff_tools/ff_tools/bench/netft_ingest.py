@@ -135,8 +135,8 @@ class Watcher:
 
 def run(args: argparse.Namespace) -> dict:
     """Run :func:`measure` with the command-line options."""
-    extra = ({} if getattr(args, "wake_margin_max", None) is None
-             else {"wake_margin_max": args.wake_margin_max})
+    extra = {name: getattr(args, name) for name in ("wake_margin_max", "wake_lead")
+             if getattr(args, name, None) is not None}
     return measure(args.rate, args.duration, args.publish_rate, args.kalman, args.warmup,
                    args.subscriber, extra, getattr(args, "trace", False))
 
