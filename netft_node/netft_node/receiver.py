@@ -357,7 +357,15 @@ class NetFTReceiver:
                     self._request_stream()
                     next_restart = now + backoff
                     backoff = min(2 * backoff, self.restart_max)
-            elif early or self._held:
+            elif self._held:
+                # Woken ahead of the wanted record with the ones before it in hand: wait
+                # for it in poll once it is near; far off (a sleep cut at `check`, a record
+                # that completes only part of the output), sleep on, not a poll per datagram.
+                rest = self._sleep_before(self._hold_for, check)
+                if rest is not None and rest > 0:
+                    self._sleep(rest)
+                    slept = True
+            elif early:
                 pass    # the wanted record is late: poll wakes at the next datagram, no margin
             elif (n or polled) and self.batch_interval > 0:
                 # Let a few more datagrams queue up: fewer wake-ups, same records. Wait for
@@ -376,11 +384,14 @@ class NetFTReceiver:
                                                  self.record_rate, now - t_wake, age, check)
                 else:
                     rest = self.batch_interval - (now - t_wake)
-                if rest > _SHORT_SLEEP:
-                    self._stop.wait(rest)     # long: stop() must not wait for it
-                elif rest > 0:
-                    time.sleep(rest)          # the usual case: cheaper than an Event
+                self._sleep(rest)
                 slept = True
+
+    def _sleep(self, rest: float) -> None:
+        if rest > _SHORT_SLEEP:
+            self._stop.wait(rest)     # long: stop() must not wait for it
+        elif rest > 0:
+            time.sleep(rest)          # the usual case: cheaper than an Event
 
     def _drain(self, t_receive: float) -> int:
         """Read every waiting datagram; decode and deliver the valid ones. Return the
