@@ -66,7 +66,8 @@ def run_benchmark(name: str, args: argparse.Namespace) -> dict:
         from ff_tools.bench import latency
 
         result = latency.run(200 if args.quick else args.cycles, executor=args.executor,
-                             priority=args.priority, sim_priority=args.sim_priority)
+                             priority=args.priority, sim_priority=args.sim_priority,
+                             profile=args.profile)
         return {"result": result, "rows": [r.as_dict() for r in latency.rows(result)]}
     if name == "loops":
         from ff_tools.bench import loops
@@ -177,6 +178,9 @@ def main() -> int:
                         help="latency: sim_cell's (the stand-in for the D71 and the Net F/T "
                              "box, which on a real cell never wait for the PC's CPU; "
                              "default %(default)s)")
+    parser.add_argument("--profile", choices=("ideal", "d71_conservative"),
+                        help="latency: sim_cell's D71 timing profile (default: command "
+                             "latency 0, config/cell.yaml's sim_cell block)")
     parser.add_argument("--rdt-duration", type=float, default=60.0, help="[s] per rate")
     parser.add_argument("--memory-minutes", type=float, default=10.0)
     parser.add_argument("--live-cycles", type=int, default=800,

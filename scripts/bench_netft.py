@@ -15,8 +15,8 @@ starts ``python -m netft_node`` as its own process against it, and measures over
 
 Usage: ``./run py scripts/bench_netft.py [--rate 7000] [--duration 30] [--kalman]
 [--publish-rate 500] [--subscriber reliable|sensor] [--trace] [--wake-margin-max S]
-[--wake-lead S] [--json FILE]``. CPU is also given per 1000 records (load-independent), with the busiest
-threads of the node and their voluntary context switches per second.
+[--wake-lead S] [--json FILE]``. CPU is also given per 1000 records (load-independent),
+with the busiest threads of the node and their voluntary context switches per second.
 """
 
 from __future__ import annotations

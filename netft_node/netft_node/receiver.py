@@ -362,7 +362,7 @@ class NetFTReceiver:
                 # for it in poll once it is near; far off (a sleep cut at `check`, a record
                 # that completes only part of the output), sleep on, not a poll per datagram.
                 rest = self._sleep_before(self._hold_for, check)
-                if rest is not None and rest > 0:
+                if rest is not None and rest > self.wake_lead:   # never a sleep of a few µs
                     self._sleep(rest)
                     slept = True
             elif early:

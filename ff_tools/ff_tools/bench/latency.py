@@ -391,7 +391,7 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
 
 def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: float = 0.5,
         idle_s: float = 10.0, executor: str | None = None, priority: str = "fifo",
-        sim_priority: str = "off") -> dict:
+        sim_priority: str = "off", profile: str | None = None) -> dict:
     """Run the cell until ``cycles`` increments were traced; return the latency figures.
 
     Before the goal, the cell idles ``idle_s`` seconds (no goal, sensor streaming): each
@@ -405,6 +405,9 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     ``sim_priority``: sim_cell's, the same way (``off``: as started). It stands in for the
     D71 and the Net F/T box, hardware that never waits for the PC's CPU; starved by the
     raised PC nodes it sends records late (gaps at netft_node) and reads packets late.
+    ``profile``: the D71 timing profile (``ideal`` | ``d71_conservative``, the files of
+    :data:`ff_tools.bench.loops.PROFILE_FILES`); None: command latency 0 and the rest of
+    config/cell.yaml's sim_cell block (what ``ideal`` holds too).
     """
     setting = prio.parse(priority)
     sim_setting = prio.parse(sim_priority)
@@ -413,8 +416,12 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     folder = Path(tempfile.mkdtemp(prefix="bench_latency_trace_"))
     paths = {name: folder / f"{name}.trace" for name in TRACE_ENV}
     trace_path = paths["increments"]
-    cell, op = start_cell("bench_latency_", sim_params={"sensor_rate": sensor_rate,
-                                                        "command_latency": 0.0},
+    sim_params: dict = {"sensor_rate": sensor_rate, "command_latency": 0.0}
+    if profile is not None:
+        from .loops import profile_file
+
+        sim_params["d71_timing_file"] = str(profile_file(profile))
+    cell, op = start_cell("bench_latency_", sim_params=sim_params,
                           ff_params={"executor": executor} if executor else None,
                           env={env: str(paths[name]) for name, env in TRACE_ENV.items()})
     pids = cell_pids(cell)
@@ -503,6 +510,7 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
             "ff_control_executor": executor or "config/cell.yaml",
             "priority_asked": str(setting), "priority_applied": applied,
             "sim_priority_asked": str(sim_setting),
+            "timing_profile": profile or "none (command latency 0)",
             "priority_used": used,
             "runqueue_wait": runqueue_wait(sched, elapsed, len(trace)),
             "gc_passes": gc_summary(gc_passes, windows["goal"]),
@@ -657,7 +665,9 @@ def rows(result: dict) -> list[Row]:
             Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
                 f"the headline), p50 [ms] ({m} cycles)", result[f"{head}_p50_ms"], fmt=".2f"),
             Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
-                f"the headline), p99 [ms] ({m} cycles)", p99, target, ok, fmt=".2f"),
+                f"the headline), p99 [ms] ({m} cycles; D71 timing "
+                f"{result.get('timing_profile', 'none (command latency 0)')})", p99, target,
+                ok, fmt=".2f"),
             Row("latency", f"{other} -> motion packet at the D71's socket (kernel arrival), "
                 f"p50/p99 [ms]", result[f"{other_key}_p50_ms"],
                 f"p99 {result[f'{other_key}_p99_ms']:.2f}", fmt=".2f"),
