@@ -14,6 +14,7 @@ from ff_tools.bench.latency import (
     rows,
     summarize,
     thread_groups,
+    thread_wakes,
 )
 from kawasaki_bridge import trace as bridge_trace
 from netft_node import trace as netft_trace
@@ -143,6 +144,26 @@ def test_ff_controls_cpu_is_split_into_executor_fast_dds_and_the_rest():
               "ff_control_threads_share_of_one_core": {"goal": groups, "idle": groups}}
     row = next(r for r in rows(result) if "executor thread" in r.figure)
     assert row.measured == pytest.approx(20.0) and "Fast DDS 7.5" in row.target
+
+
+def test_ff_controls_wake_ups_are_counted_per_thread_group_and_per_increment():
+    """Voluntary switches per second: the main thread (executor), dds.* (Fast DDS) and the
+    rest (the goal thread; one new in the window counts from zero); per increment in the
+    row."""
+    pid = 4000
+    before = {4000: ("python", 10.0, 1000), 4001: ("dds.udp.7411", 2.0, 500),
+              4002: ("python", 1.0, 40)}
+    after = {4000: ("python", 12.0, 4600), 4001: ("dds.udp.7411", 2.5, 5000),
+             4002: ("python", 1.5, 440), 4005: ("ff_control-goal", 0.2, 1100)}
+    wakes = thread_wakes(pid, before, after, 10.0)
+    assert wakes == {"executor": 360.0, "fast_dds": 450.0, "other": 150.0}
+    assert thread_wakes(None, before, after, 10.0) == {}
+    result = {"cycles_requested": 1, "cycles_matched": 1, "p50_ms": 1.0, "p99_ms": 1.0,
+              "decide_p50_ms": 1.0, "decide_p99_ms": 1.0, "transit_p50_ms": 1.0,
+              "transit_p99_ms": 1.0, "cycles_per_s": 20.0,
+              "ff_control_thread_wakes_per_s": {"goal": wakes, "idle": wakes}}
+    row = next(r for r in rows(result) if "wake-ups" in r.figure)
+    assert row.measured == pytest.approx(150.0) and row.target.startswith("7.5 per increment")
 
 
 def test_the_decision_splits_into_its_stages_and_counts_the_collector_inside(tmp_path):

@@ -506,6 +506,9 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
                                       idle.get("ff_control")),
                 "goal": thread_groups(pids.get("ff_control"), *threads_goal, elapsed,
                                       cpu.get("ff_control"))},
+            "ff_control_thread_wakes_per_s": {
+                "idle": thread_wakes(pids.get("ff_control"), *threads_idle, idle_elapsed),
+                "goal": thread_wakes(pids.get("ff_control"), *threads_goal, elapsed)},
             "load_average_1min": load, "logs": str(cell.log_dir), "trace": str(folder),
             "ff_control_executor": executor or "config/cell.yaml",
             "priority_asked": str(setting), "priority_applied": applied,
@@ -608,6 +611,26 @@ def thread_groups(pid: int | None, before: dict, after: dict, elapsed: float,
     fast_dds = used(lambda tid, name: tid != pid and name.startswith("dds."))
     return {"executor": round(executor, 3), "fast_dds": round(fast_dds, 3),
             "other": round(max(0.0, process_share - executor - fast_dds), 3)}
+
+
+def thread_wakes(pid: int | None, before: dict, after: dict, elapsed: float
+                 ) -> dict[str, float]:
+    """A node's wake-ups per second by thread group between two :func:`thread_cpu_of`
+    snapshots (voluntary context switches: each one a sleep, then a wake-up that starts
+    cold): ``executor``, ``fast_dds`` and ``other`` as :func:`thread_groups` (``other`` of the
+    threads alive at both snapshots: the goal thread starts with its goal, so threads new
+    in the window count from zero). Empty without the process."""
+    if pid is None or not after or not elapsed:
+        return {}
+
+    def woke(pick) -> float:
+        return sum(switches - before.get(tid, (name, 0.0, 0))[2]
+                   for tid, (name, _, switches) in after.items() if pick(tid, name)) / elapsed
+
+    return {"executor": round(woke(lambda tid, _name: tid == pid), 1),
+            "fast_dds": round(woke(lambda tid, name: tid != pid and name.startswith("dds.")), 1),
+            "other": round(woke(lambda tid, name: tid != pid and not name.startswith("dds.")),
+                           1)}
 
 
 def cell_pids(cell) -> dict[str, int]:
@@ -764,6 +787,17 @@ def rows(result: dict) -> list[Row]:
                        f"{text(goal)}; idle: executor "
                        f"{100 * idle_groups.get('executor', float('nan')):.1f}, "
                        f"{text(idle_groups)}", fmt=".1f"))
+    wakes = result.get("ff_control_thread_wakes_per_s", {})
+    goal_wakes, idle_wakes = wakes.get("goal", {}), wakes.get("idle", {})
+    if goal_wakes:
+        cycles = result.get("cycles_per_s") or float("nan")
+        out.append(Row("latency", "  ff_control's goal thread + other wake-ups during the goal "
+                                  "[per s]", goal_wakes.get("other", float("nan")),
+                       f"{goal_wakes.get('other', float('nan')) / cycles:.1f} per increment; "
+                       f"executor {goal_wakes.get('executor', float('nan')):.0f}, Fast DDS "
+                       f"{goal_wakes.get('fast_dds', float('nan')):.0f} per s; idle: executor "
+                       f"{idle_wakes.get('executor', float('nan')):.0f}, Fast DDS "
+                       f"{idle_wakes.get('fast_dds', float('nan')):.0f}", fmt=".0f"))
     for name, per in sorted(result.get("cpu_per_message_us", {}).items()):
         what = "sample" if name == "ff_control" else "publish"
         out.append(Row("latency", f"{name} CPU per {what} during the goal / idle [µs]",
