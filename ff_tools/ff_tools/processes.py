@@ -339,7 +339,9 @@ class Child:
 
         Before the SIGKILL, a child that catches :data:`DUMP_SIGNAL` is asked for its
         threads' stacks: they go to its log, and are repeated in this module's log (a
-        supervisor's output then says where the child was stuck).
+        supervisor's output then says where the child was stuck). A child that was running
+        and ends otherwise than with 0 has what it wrote since the SIGINT repeated there
+        too (e.g. the stacks of its own clean-up limit, ``ff_shutdown``).
 
         Args:
             timeout: time allowed after SIGINT [s] (default: the spec's ``stop_timeout``).
@@ -351,6 +353,7 @@ class Child:
         if self.proc is None:
             return None
         first = self.spec.stop_timeout if timeout is None else timeout
+        running, since, dumped = self.poll() is None, _size(self.log_path), False
         for sig, wait in ((signal.SIGINT, first), (signal.SIGTERM, 3.0)):
             if self.poll() is not None:
                 break
@@ -358,7 +361,7 @@ class Child:
             if self.wait(wait) is None:
                 log.warning("%s ignored %s for %.0f s", self.name, sig.name, wait)
         if self.poll() is None:
-            self.dump_stacks()
+            dumped = self.dump_stacks()
             log.warning("%s killed", self.name)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.proc.pid, signal.SIGKILL)  # the child and anything it started
@@ -368,7 +371,20 @@ class Child:
                       self.proc.pid, KILL_WAIT, process_state(self.proc.pid))
         if self._reader is not None:
             self._reader.join(2.0)
+        if running and code not in (0, None) and not dumped:
+            log.warning("%s ended at its stop with %s; its output since the SIGINT:\n%s",
+                        self.name, describe_exit(code), self._output_since(since))
         return code
+
+    def _output_since(self, offset: int) -> str:
+        """The last :data:`DUMP_LINES` lines the child wrote past ``offset`` [bytes]."""
+        try:
+            with open(self.log_path, "rb") as logfile:
+                logfile.seek(offset)
+                lines = logfile.read().decode(errors="replace").splitlines()
+        except OSError as err:
+            return f"(log not readable: {err})"
+        return "\n".join(lines[-DUMP_LINES:]) or "(nothing written)"
 
     def dump_stacks(self, wait: float = DUMP_WAIT) -> bool:
         """Ask the child for its threads' stacks (:data:`DUMP_SIGNAL`), if it catches it.
@@ -391,11 +407,8 @@ class Child:
                 size, still_since = now_size, time.monotonic()
             elif size > start and time.monotonic() - still_since >= 0.2:
                 break
-        with open(self.log_path, "rb") as logfile:
-            logfile.seek(start)
-            lines = logfile.read().decode(errors="replace").splitlines()[:DUMP_LINES]
         log.warning("%s (pid %d) threads' stacks (also in %s):\n%s", self.name,
-                    self.proc.pid, self.log_path, "\n".join(lines) or "(nothing written)")
+                    self.proc.pid, self.log_path, self._output_since(start))
         return True
 
 

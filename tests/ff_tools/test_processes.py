@@ -283,3 +283,28 @@ def test_exit_status_is_read_without_reaping_the_child(tmp_path):
     with pytest.raises(ChildProcessError):
         exit_status(child.pid)              # reaped by the poll
     assert child.poll() == 7 and child.proc.wait(1.0) == 7
+
+
+def test_a_child_that_fails_its_stop_has_its_last_words_in_the_supervisors_log(tmp_path, caplog):
+    # As a node whose own clean-up limit fired: stacks on its output, exit 1.
+    failing = ("import signal, sys, time\n"
+               "def on_int(*_):\n"
+               "    print('clean-up stuck in join of d71-tick', flush=True)\n"
+               "    sys.exit(1)\n"
+               "signal.signal(signal.SIGINT, on_int)\n"
+               "print('earlier output', flush=True)\n"
+               "print('up', flush=True)\n"
+               "time.sleep(60)\n")
+    child = Child(ChildSpec("failing", [sys.executable, "-c", failing], "up"), tmp_path)
+    child.start()
+    child.wait_ready(20.0)
+    with caplog.at_level(logging.WARNING, logger="ff_tools.processes"):
+        code = child.stop(10.0)
+    assert code == 1
+    said = caplog.text
+    assert "failing ended at its stop with exit code 1" in said, said
+    assert "clean-up stuck in join of d71-tick" in said and "earlier output" not in said, said
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="ff_tools.processes"):
+        assert child.stop() == 1            # already ended: nothing more to say
+    assert caplog.text == ""
