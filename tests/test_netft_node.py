@@ -59,6 +59,7 @@ def test_cell_yaml_block_is_the_table():
     ({"no_such": 1}, "unknown netft_node parameter"),
     ({"counts_per_force": float("nan")}, "finite"),
     ({"wake_margin_max": 0.02}, r"wake_margin_max = 0.02 outside \[0.0, 0.01\]"),
+    ({"wake_lead": -0.001}, r"wake_lead = -0.001 outside \[0.0, 0.01\]"),
 ])
 def test_parameters_refused(values, why):
     with pytest.raises(ParameterError, match=why):

@@ -65,15 +65,22 @@ class PushingOperator:
 
 
 def start_cell(prefix: str, sim_params: dict | None = None, ff_params: dict | None = None,
-               env: dict | None = None):
-    """Start the simulated cell and an operator at the working pose; return (cell, op)."""
+               env: dict | None = None, before_start=None):
+    """Start the simulated cell and an operator at the working pose; return (cell, op).
+
+    ``before_start(cell)``, if given, is called with the cell's ports chosen and nothing
+    started yet (e.g. a capture of its D71 link from the first segment on).
+    """
     from ..operator import Operator
     from ..simcell import WORK_JOINTS, Cell
 
     log_dir = Path(tempfile.mkdtemp(prefix=prefix))
     ff = {"sensor_timeout": 0.25}         # a loaded 2-core machine, as compare_loops.py
     ff.update(ff_params or {})
-    cell = Cell(log_dir, env=env, ff_params=ff, sim_params=sim_params).start()
+    cell = Cell(log_dir, env=env, ff_params=ff, sim_params=sim_params)
+    if before_start is not None:
+        before_start(cell)
+    cell.start()
     op = None
     try:
         op = Operator()

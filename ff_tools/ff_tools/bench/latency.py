@@ -50,6 +50,7 @@ import numpy as np
 from .. import priority as prio
 from .cellrun import PushingOperator, start_cell, use_own_domain
 from .common import Row, load_average
+from .wire_capture import WireCapture, match_motion
 
 TARGET_P99_MS = 5.0        # issue 16, section 3: PC-side latency p99 on an idle machine
 MOTION_COMS = (3, 8)
@@ -148,6 +149,31 @@ def read_motion_rx(wire_log: Path) -> list[float]:
             if len(fields) >= 2 and int(fields[1]) in MOTION_COMS:
                 times.append(float(parts[0]))
     return times
+
+
+def read_motion_keys(wire_log: Path) -> list[tuple[int, int]]:
+    """(ID, Com) of each relative move of :func:`read_motion_rx` (same order)."""
+    keys = []
+    for line in wire_log.read_text().splitlines():
+        parts = line.split(maxsplit=2)
+        if len(parts) == 3 and parts[1] == "RX":
+            fields = parts[2].split()
+            if len(fields) >= 2 and int(fields[1]) in MOTION_COMS:
+                keys.append((int(fields[0]), int(fields[1])))
+    return keys
+
+
+def capture_agreement(captured: list[float], socket: list[float]) -> dict[str, int]:
+    """How the capture's arrivals compare with sim_cell's socket stamps (KA), per motion
+    packet with both [monotonic s]: ``equal`` within 20 µs (the clock offsets each side
+    read), ``socket_later`` by more (a later segment merged into the packet's), and
+    ``socket_earlier`` (never expected: the capture would be wrong)."""
+    cap, ka = np.asarray(captured, float), np.asarray(socket, float)
+    both = np.isfinite(cap) & np.isfinite(ka)
+    diff = ka[both] - cap[both]
+    return {"both": int(both.sum()), "equal": int((np.abs(diff) <= 20e-6).sum()),
+            "socket_later": int((diff > 20e-6).sum()),
+            "socket_earlier": int((diff < -20e-6).sum())}
 
 
 def read_motion_arrivals(wire_log: Path) -> tuple[list[float], int]:
@@ -391,7 +417,8 @@ def summarize(parts: dict[str, np.ndarray]) -> dict:
 
 def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: float = 0.5,
         idle_s: float = 10.0, executor: str | None = None, priority: str = "fifo",
-        sim_priority: str = "off", profile: str | None = None) -> dict:
+        sim_priority: str = "off", profile: str | None = None, capture: bool = True
+        ) -> dict:
     """Run the cell until ``cycles`` increments were traced; return the latency figures.
 
     Before the goal, the cell idles ``idle_s`` seconds (no goal, sensor streaming): each
@@ -408,6 +435,10 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     ``profile``: the D71 timing profile (``ideal`` | ``d71_conservative``, the files of
     :data:`ff_tools.bench.loops.PROFILE_FILES`); None: command latency 0 and the rest of
     config/cell.yaml's sim_cell block (what ``ideal`` holds too).
+    ``capture``: capture the D71 link on ``lo`` (:mod:`.wire_capture`, needs CAP_NET_RAW)
+    and end the headline at each motion packet's own segment arrival, where sim_cell's
+    socket stamp (KA) is late when a later segment merged into the packet's before its
+    read; without the capture (not permitted, or a packet it missed) the KA stamps.
     """
     setting = prio.parse(priority)
     sim_setting = prio.parse(sim_priority)
@@ -421,9 +452,23 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
         from .loops import profile_file
 
         sim_params["d71_timing_file"] = str(profile_file(profile))
-    cell, op = start_cell("bench_latency_", sim_params=sim_params,
-                          ff_params={"executor": executor} if executor else None,
-                          env={env: str(paths[name]) for name, env in TRACE_ENV.items()})
+    captures: list[WireCapture] = []
+
+    def capture_link(cell) -> None:
+        # From the bridge's first segment on (its SYN): each motion packet's own arrival.
+        found = WireCapture.open(cell.ports.d71) if capture else None
+        if found is not None:
+            captures.append(found.start())
+
+    try:
+        cell, op = start_cell("bench_latency_", sim_params=sim_params,
+                              ff_params={"executor": executor} if executor else None,
+                              env={env: str(paths[name]) for name, env in TRACE_ENV.items()},
+                              before_start=capture_link)
+    except BaseException:
+        for c in captures:
+            c.stop()
+        raise
     pids = cell_pids(cell)
     applied = {name: prio.apply(pid, setting).describe() for name, pid in pids.items()
                if name in prio.PC_NODES}
@@ -467,6 +512,8 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
         pusher.stop()
         op.close()
         cell.stop()
+        for c in captures:
+            c.stop()
     offset = clock_offset_ns()
     trace = read_trace(trace_path)[skip:skip + cycles]
     rx = read_motion_rx(cell.wire_log)
@@ -476,9 +523,26 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
     bridge = [row for n in (5, 4, 3) for row in read_columns(paths["bridge"], n)]
     gc_passes = read_columns(paths["gc"], 4)
     arrivals, merged = read_motion_arrivals(cell.wire_log)
-    parts = cycle_parts(trace, rx, offset, samples, netft, bridge, read_stages(trace_path),
-                        gc_passes, arrivals)
+    socket_arrivals = arrivals
+    agreement: dict[str, int] = {}
+    source = "socket"
+    if captures:
+        captured = match_motion(captures[0].packets(), read_motion_keys(cell.wire_log),
+                                offset)
+        agreement = capture_agreement(captured, arrivals)
+        if len(captured) == len(rx) and np.isfinite(captured).all():
+            arrivals, source = captured, "capture"
+    stages = read_stages(trace_path)
+    parts = cycle_parts(trace, rx, offset, samples, netft, bridge, stages, gc_passes, arrivals)
     summary = summarize(parts)
+    if source == "capture":
+        # The same headline from sim_cell's socket stamps, beside it (merged: late).
+        on_socket = cycle_parts(trace, rx, offset, samples, netft, bridge, stages, gc_passes,
+                                socket_arrivals)["d71_from_arrival"]
+        known = on_socket[np.isfinite(on_socket)] * 1e3
+        if len(known):
+            summary["socket_d71_from_arrival_p50_ms"] = float(np.percentile(known, 50))
+            summary["socket_d71_from_arrival_p99_ms"] = float(np.percentile(known, 99))
     per_sample = cpu_per_message(
         {"idle": idle, "goal": cpu}, windows,
         {"ff_control": [row[0] for row in samples],
@@ -511,6 +575,7 @@ def run(cycles: int = 10000, sensor_rate: float = 1000.0, timeout_per_cycle: flo
             "priority_asked": str(setting), "priority_applied": applied,
             "sim_priority_asked": str(sim_setting),
             "timing_profile": profile or "none (command latency 0)",
+            "arrival_source": source, "capture_agreement": agreement,
             "priority_used": used,
             "runqueue_wait": runqueue_wait(sched, elapsed, len(trace)),
             "gc_passes": gc_summary(gc_passes, windows["goal"]),
@@ -626,6 +691,25 @@ def process_cpu(pids: dict[str, int]) -> dict[str, float]:
     return out
 
 
+def capture_rows(result: dict) -> list[Row]:
+    """The headline from sim_cell's socket stamps beside the captured one, and how the two
+    stamps agree per packet (none without a capture)."""
+    agree = result.get("capture_agreement") or {}
+    if not agree:
+        return []
+    out = [Row("latency", "  capture of the D71 link on lo: motion packets whose socket stamp "
+               "(KA) equals their segment's capture stamp (within 20 µs)", agree["equal"],
+               f"of {agree['both']}; socket stamp later (a later segment merged into the "
+               f"packet's) {agree['socket_later']}, earlier {agree['socket_earlier']}",
+               fmt=".0f")]
+    if "socket_d71_from_arrival_p99_ms" in result:
+        out.append(Row("latency", "  the headline from sim_cell's socket stamps (KA: a merged "
+                       "packet carries the later segment's), p50/p99 [ms]",
+                       result["socket_d71_from_arrival_p50_ms"],
+                       f"p99 {result['socket_d71_from_arrival_p99_ms']:.2f}", fmt=".2f"))
+    return out
+
+
 def rows(result: dict) -> list[Row]:
     n = result["cycles_matched"]
     if result["cycles_requested"] > n:
@@ -659,19 +743,23 @@ def rows(result: dict) -> list[Row]:
         # It starts at the record's arrival at netft_node (the issue's definition).
         m = result[f"{head}_cycles"]
         start = "record arrival at netft_node" if from_arrival else "record read by netft_node"
+        how = ("its segment captured on lo" if result.get("arrival_source") == "capture"
+               else "sim_cell's socket stamp")
         other, other_key = (("record read by netft_node", "d71") if from_arrival else
                             ("record arrival at netft_node", "d71_from_arrival"))
         out = [
             Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
-                f"the headline), p50 [ms] ({m} cycles)", result[f"{head}_p50_ms"], fmt=".2f"),
+                f"{how}, the headline), p50 [ms] ({m} cycles)", result[f"{head}_p50_ms"],
+                fmt=".2f"),
             Row("latency", f"{start} -> motion packet at the D71's socket (kernel arrival, "
-                f"the headline), p99 [ms] ({m} cycles; D71 timing "
+                f"{how}, the headline), p99 [ms] ({m} cycles; D71 timing "
                 f"{result.get('timing_profile', 'none (command latency 0)')})", p99, target,
                 ok, fmt=".2f"),
             Row("latency", f"{other} -> motion packet at the D71's socket (kernel arrival), "
                 f"p50/p99 [ms]", result[f"{other_key}_p50_ms"],
                 f"p99 {result[f'{other_key}_p99_ms']:.2f}", fmt=".2f"),
             *read,
+            *capture_rows(result),
             Row("latency", "  motion packets with bytes queued behind them at the read "
                 "(their kernel stamp may be a later segment's: late, never early)",
                 result.get("arrival_stamps_merged", 0), f"of {result.get('arrival_stamps', 0)}"
