@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import select
 import socket
 import struct
 import threading
@@ -32,6 +31,7 @@ _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
 _ETH = 14                   # lo frames carry a (zero) Ethernet header
 _SKF_AD_PKTTYPE = 0xFFFFF000 + 4    # SKF_AD_OFF + SKF_AD_PKTTYPE
 _TCP_SYN = 0x02
+READ_PERIOD = 0.05          # [s] between two reads of the frames captured meanwhile
 
 
 def port_filter(port: int) -> bytes:
@@ -103,14 +103,11 @@ class WireCapture:
         self.sock.close()
 
     def _run(self) -> None:
-        poller = select.poll()
-        poller.register(self.sock, select.POLLIN)
-        while True:
-            stopping = self._stop.is_set()
-            if poller.poll(0 if stopping else 100):
-                self._read_all()
-            elif stopping:
-                return
+        # The kernel stamps each frame as it arrives: read them in batches, 20 wake-ups a
+        # second (the socket holds seconds of the link), not one per packet.
+        while not self._stop.wait(READ_PERIOD):
+            self._read_all()
+        self._read_all()
 
     def _read_all(self) -> None:
         while True:
