@@ -10,8 +10,10 @@ import rclpy
 from rclpy.action import ActionServer
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from ff_interfaces.action import ForceFeedback
+from ff_shutdown import StopSignals
 
 
 class EchoServer(Node):
@@ -38,15 +40,20 @@ class EchoServer(Node):
 
 
 def main() -> None:
-    rclpy.init()
+    # As the cell's node mains: a signal only sets a flag. rclpy's own handler shuts the
+    # context down under a spinning executor (RCLError in the wait set: exit 1 at SIGINT).
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
     node = EchoServer()
     executor = MultiThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        signals.spin(executor, 0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signals.start_cleanup()
+        executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
 
