@@ -363,6 +363,8 @@ class NetFTNode(Node):
             "stream_requests": s.stream_requests, "refused": s.refused,
             "stale": s.stale, "record_rate_hz": round(s.rate, 1),
             "due_wakes": s.due_wakes, "early_wakes": s.early_wakes,
+            "lead_wakes": s.lead_wakes, "late_sleeps": s.late_sleeps,
+            "wake_lateness_ms": round(1e3 * self.receiver.lateness.seconds, 3),
             "wake_margin_records": round(self.receiver.margin.records, 2),
             "status": f"0x{s.last_status:08x}", "status_seen": rdt.describe_status(worst),
             "saturated": bool(worst & rdt.STATUS_SATURATION),

@@ -122,8 +122,10 @@ class ReceiverStats:
     stream_requests: int = 0
     refused: int = 0
     stale: bool = True
-    due_wakes: int = 0
-    early_wakes: int = 0
+    due_wakes: int = 0      # wake-ups after a sleep for the listener's records (all kinds)
+    early_wakes: int = 0    # of them: unplanned, fewer records than waited for (margin low)
+    lead_wakes: int = 0     # of them: planned ahead of the record (wake_lead), not early
+    late_sleeps: int = 0    # after a lead wake-up, slept for a late record instead of polls
     last_status: int = 0
     worst_status: int = 0
     last_bad: str = ""
@@ -194,6 +196,12 @@ class NetFTReceiver:
         # until it is due plus the learnt margin (a late or bursty record then waits).
         self.wake_lead = 0.0
         self.schedule = RecordSchedule()
+        # How late the record that completes an output comes against the schedule: woken
+        # ahead of it with two or more records still missing (a late or bursty sender), the
+        # receiver sleeps until that lateness (a quantile) past the record's due time
+        # instead of ending a poll on each datagram before it.
+        self.lateness = Lateness()
+        self._hold_due_ns = 0        # when the record held for is due on the schedule [ns]
         # Woken ahead of a wanted record, the records read before it stay in the buffer
         # undecoded until it comes (one decode and one delivery per output, as without the
         # lead): bytes held, and the records the listener wanted when the wait began.
@@ -321,6 +329,7 @@ class NetFTReceiver:
         check = self.receive_timeout / 4
         slept = False   # a batching sleep just ended: read at once, without a poll first
         expected = 0    # records the listener waited for over that sleep
+        planned_lead = False  # that sleep was planned to end ahead of them (wake_lead)
         while not self._stop.is_set():
             if slept:
                 polled = False
@@ -332,7 +341,7 @@ class NetFTReceiver:
             n = self._drain(t_wake) if slept or polled else 0
             early = bool(expected) and n < expected
             if expected:
-                self._count_wake(early)
+                self._count_wake(early, planned_lead)
                 expected = 0
             slept = False
             if n:
@@ -365,6 +374,17 @@ class NetFTReceiver:
                 if rest is not None and rest > self.wake_lead:   # never a sleep of a few µs
                     self._sleep(rest)
                     slept = True
+                elif rest is not None and self._missing() >= 2:
+                    # Near or past its due time and still two or more records short: the
+                    # sender is late. The ones before the wanted record need no wake-up of
+                    # their own; sleep until the wanted one's usual lateness past its due.
+                    rest = late_sleep(self._hold_due_ns, time.time_ns(),
+                                      self.lateness.seconds, check)
+                    if rest > self.lateness.least_sleep:
+                        with self._stats_lock:
+                            self._stats.late_sleeps += 1
+                        self._sleep(rest)
+                        slept = True
             elif early:
                 pass    # the wanted record is late: poll wakes at the next datagram, no margin
             elif (n or polled) and self.batch_interval > 0:
@@ -377,6 +397,7 @@ class NetFTReceiver:
                     expected = wanted
                     rest = self._sleep_before(wanted, check) if self.wake_lead > 0 else None
                     self._hold_for = wanted if rest is not None else 0
+                    planned_lead = rest is not None
                     if rest is None:
                         age = (time.time_ns() - self._arrival_ns) * 1e-9 \
                             if self._arrival_ns else None
@@ -442,6 +463,7 @@ class NetFTReceiver:
                 with self._stats_lock:
                     self._count_datagrams(datagrams, bad, refused, last_bad)
             return 0
+        held_due = self._hold_due_ns if self._hold_for and n >= self._hold_for else 0
         self._held = self._hold_for = 0
         wrench, status, seq = rdt.decode_batch(self._buf, n, self._scale)
         self._tracker.update(seq)
@@ -456,6 +478,8 @@ class NetFTReceiver:
         self._arrival_ns = arrival if self.anchor_wakes else 0
         self._last_sequence = int(seq[-1])
         if arrival and self.wake_lead > 0 and self.record_rate > 0:
+            if held_due:
+                self.lateness.observe((arrival - held_due) * 1e-9)
             self.schedule.observe(self._last_sequence, arrival, self.record_rate)
         self._listener.on_batch(WrenchBatch(wrench, status, seq, t_receive, worst,
                                             arrival if self.stamp_arrivals else 0))
@@ -476,6 +500,10 @@ class NetFTReceiver:
         wanted = getattr(self._listener, "records_wanted", None)
         return int(wanted()) if wanted is not None else 0
 
+    def _missing(self) -> int:
+        """Records still to come for the output held for."""
+        return self._hold_for - self._held // rdt.RECORD_SIZE
+
     def _sleep_before(self, wanted: int, longest: float) -> float | None:
         """The sleep until ``wake_lead`` before the ``wanted``-th record from the last one
         read is due on the sensor's schedule [s] (<= 0: wait in poll now); None when the
@@ -483,17 +511,22 @@ class NetFTReceiver:
         due = self.schedule.due_ns(self._last_sequence + wanted)
         if due is None:
             return None
+        self._hold_due_ns = due
         return sleep_before_record(due, time.time_ns(), self.wake_lead, self.record_rate,
                                    longest)
 
-    def _count_wake(self, early: bool) -> None:
+    def _count_wake(self, early: bool, planned_lead: bool) -> None:
         # After a sleep for the listener's records: fewer came than it waited for. Woken
-        # ahead of the record on purpose (wake_lead), the margin past it is not used.
-        if self.wake_lead <= 0:
+        # ahead of the record on purpose (wake_lead), that is the plan, not an early
+        # wake-up, and the margin past the record is not used.
+        if not planned_lead:
             self.margin.observe(early, self.record_rate)
         with self._stats_lock:
             self._stats.due_wakes += 1
-            self._stats.early_wakes += early
+            if planned_lead:
+                self._stats.lead_wakes += 1
+            else:
+                self._stats.early_wakes += early
 
     def _update_rate(self, t: float, n: int) -> float:
         """Records per second over the last second of drains (O(1) per drain)."""
@@ -548,6 +581,46 @@ def sleep_before_record(due_ns: int, now_ns: int, lead: float, record_rate: floa
     """
     lead = min(lead, 0.9 / record_rate)
     return min((due_ns - now_ns) * 1e-9 - lead, longest)
+
+
+def late_sleep(due_ns: int, now_ns: int, lateness: float, longest: float) -> float:
+    """How long the receiver sleeps for a record due at ``due_ns`` [ns, system clock; now
+    ``now_ns``] that usually comes ``lateness`` [s] after it (<= 0: wait in poll now).
+    Never longer than ``longest`` [s]."""
+    return min((due_ns - now_ns) * 1e-9 + lateness, longest)
+
+
+class Lateness:
+    """How late the record that completes an output arrives against its due time.
+
+    A quantile tracker (as :class:`WakeMargin`): a later arrival than the estimate raises it
+    by ``quantile * step``, an earlier one lowers it by ``(1 - quantile) * step``; it
+    settles where ``quantile`` of the arrivals come before it. Bounded to 0..``ceiling``.
+
+    Args:
+        quantile: aimed share of records come by the estimate (0 < quantile < 1).
+        step: adaptation step [s].
+        ceiling: largest estimate [s].
+        least_sleep: a sleep for a late record shorter than this [s] is not worth a
+            wake-up of its own (the receiver waits in poll instead).
+    """
+
+    def __init__(self, quantile: float = 0.5, step: float = 20e-6, ceiling: float = 0.002,
+                 least_sleep: float = 50e-6) -> None:
+        if not (0 < quantile < 1 and step > 0 and ceiling >= 0 and least_sleep >= 0):
+            raise ValueError(f"bad lateness tracker: quantile {quantile}, step {step} s, "
+                             f"ceiling {ceiling} s, least_sleep {least_sleep} s")
+        self.quantile, self.step, self.ceiling = quantile, step, ceiling
+        self.least_sleep = least_sleep
+        self.seconds = 0.0
+
+    def observe(self, late: float) -> None:
+        """Account for one record that came ``late`` [s] after its due time."""
+        if late > self.seconds:
+            self.seconds += self.quantile * self.step
+        else:
+            self.seconds -= (1.0 - self.quantile) * self.step
+        self.seconds = min(max(self.seconds, 0.0), self.ceiling)
 
 
 class RecordSchedule:

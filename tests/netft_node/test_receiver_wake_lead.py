@@ -137,7 +137,8 @@ def test_woken_ahead_the_receiver_delivers_each_output_whole_with_its_last_recor
     whole = (ends // 20 > starts // 20)[3:]          # after the start-up drains
     assert whole.mean() >= 0.95, [len(b) for b in batches[:30]]
     stats = r.stats()
-    assert stats.due_wakes > 20 and stats.early_wakes / stats.due_wakes > 0.5, stats
+    assert stats.due_wakes > 20 and stats.lead_wakes / stats.due_wakes > 0.5, stats
+    assert stats.early_wakes <= stats.due_wakes - stats.lead_wakes, stats
 
 
 def test_records_held_for_an_output_are_dropped_when_the_stream_goes_stale():

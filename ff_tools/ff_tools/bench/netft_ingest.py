@@ -212,6 +212,7 @@ def measure(rate: float = 7000.0, duration: float = 30.0, publish_rate: float = 
         return int(diag_end.get(key, 0)) - int(diag0.get(key, 0))
 
     due, early = counted("due_wakes"), counted("early_wakes")
+    lead, late = counted("lead_wakes"), counted("late_sleeps")
     result = {
         "rate_hz": args.rate, "duration_s": round(elapsed, 2),
         "publish_rate_param_hz": args.publish_rate, "kalman": args.kalman,
@@ -232,10 +233,15 @@ def measure(rate: float = 7000.0, duration: float = 30.0, publish_rate: float = 
         if records else float("nan"),
         "subscriber_qos": subscriber,
         "busiest_threads": busiest_threads(threads0, threads1, elapsed),
-        # Wake-ups after a sleep for the records of the next average, and those that came
-        # before the average's last record (diagnostics, over about the window).
+        # Wake-ups after a sleep for the records of the next average; of them those that
+        # came unplanned before the average's last record, and those planned ahead of it
+        # (wake_lead); sleeps for a late record after such a wake-up (diagnostics, over
+        # about the window).
         "wakes_per_s": round(due / elapsed, 1),
         "early_wake_share": round(early / due, 3) if due else float("nan"),
+        "lead_wake_share": round(lead / due, 3) if due else float("nan"),
+        "late_sleeps_per_s": round(late / elapsed, 1),
+        "wake_lateness_ms": float(diag_end.get("wake_lateness_ms", "nan")),
         "wake_margin_records": float(diag_end.get("wake_margin_records", "nan")),
         "publish_rate_achieved_hz": round((msg1 - msg0) / elapsed, 1),
         "node_diagnostics": diag1.get("_message", ""),
