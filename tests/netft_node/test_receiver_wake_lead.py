@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from netft_node.calibration import Calibration
-from netft_node.receiver import NetFTReceiver, RecordSchedule, sleep_before_record
+from netft_node.receiver import (
+    Lateness,
+    NetFTReceiver,
+    RecordSchedule,
+    late_sleep,
+    sleep_before_record,
+)
 from sim_cell.netft_server import NetFTEmulator
 from support import wait_until
 
@@ -198,3 +204,54 @@ def test_waiting_far_ahead_the_receiver_sleeps_on_instead_of_waking_per_datagram
     finally:
         r.stop()
     assert switches < 0.3 * records, (switches, records)
+
+
+def test_the_lateness_settles_at_the_quantile_of_the_arrivals_and_stays_bounded():
+    rng = np.random.default_rng(7)
+    lateness = Lateness(quantile=0.5, step=5e-6, ceiling=0.002)
+    for late in rng.uniform(0.0, 0.0005, 20000):      # a sender in 0.5 ms bursts
+        lateness.observe(late)
+    assert lateness.seconds == pytest.approx(0.00025, abs=0.00003)
+    high = Lateness(quantile=0.9, step=5e-6)
+    for late in rng.uniform(0.0, 0.0005, 20000):
+        high.observe(late)
+    assert high.seconds == pytest.approx(0.00045, abs=0.00003)
+    for _ in range(1000):
+        lateness.observe(1.0)                          # a stall: never past the ceiling
+    assert lateness.seconds == 0.002
+    for _ in range(1000):
+        lateness.observe(-1.0)                         # a clock step: never below 0
+    assert lateness.seconds == 0.0
+    with pytest.raises(ValueError):
+        Lateness(quantile=1.0)
+
+
+def test_a_late_record_is_slept_for_until_its_usual_lateness_past_its_due_time():
+    due = PHASE_NS + 1_000_000
+    assert late_sleep(due, PHASE_NS, 0.0003, 0.025) == pytest.approx(0.0013)
+    assert late_sleep(due, due + 400_000, 0.0003, 0.025) < 0     # later still: poll now
+    assert late_sleep(due + 10 ** 9, PHASE_NS, 0.0003, 0.025) == 0.025
+
+
+def test_at_7_khz_in_bursts_the_lead_wake_sleeps_for_late_records_not_a_poll_each():
+    # The emulator sends 7 kHz in bursts of ~3.5 records every 0.5 ms: woken ahead of the
+    # 14th record with two or more still missing, the receiver sleeps for the record's usual
+    # lateness instead of ending a poll per datagram. Every output still whole, none lost;
+    # the wake-ups are counted as planned (lead), not as early ones.
+    em = NetFTEmulator(lambda: WRENCH, port=0, http_port=None, rate=7000, noise=False)
+    em.start()
+    listener = Averaging(14)
+    r = NetFTReceiver("127.0.0.1", em.port, lambda: CAL, listener)
+    r.record_rate, r.wake_lead = 7000.0, 0.0005
+    r.start()
+    try:
+        assert wait_until(lambda: listener.count >= 7000, 10.0)
+    finally:
+        r.stop()
+        em.stop()
+    seqs = np.concatenate(listener.batches())
+    assert np.array_equal(seqs, np.arange(seqs[0], seqs[0] + len(seqs)))   # none lost
+    stats = r.stats()
+    assert stats.late_sleeps > 0.1 * stats.due_wakes, stats
+    assert stats.lead_wakes > 0.5 * stats.due_wakes and stats.early_wakes == 0, stats
+    assert r.lateness.seconds > 0.0
