@@ -463,7 +463,8 @@ class NetFTReceiver:
                 with self._stats_lock:
                     self._count_datagrams(datagrams, bad, refused, last_bad)
             return 0
-        held_due = self._hold_due_ns if self._hold_for and n >= self._hold_for else 0
+        held_for = self._hold_for
+        held_due = self._hold_due_ns if held_for and n >= held_for else 0
         self._held = self._hold_for = 0
         wrench, status, seq = rdt.decode_batch(self._buf, n, self._scale)
         self._tracker.update(seq)
@@ -479,7 +480,12 @@ class NetFTReceiver:
         self._last_sequence = int(seq[-1])
         if arrival and self.wake_lead > 0 and self.record_rate > 0:
             if held_due:
-                self.lateness.observe((arrival - held_due) * 1e-9)
+                # The stamp is the last datagram's: the wanted record's own when it was read
+                # last; read with later ones (after a sleep), it came before them, so only a
+                # stamp inside the estimate says which side of it the record was.
+                late = (arrival - held_due) * 1e-9
+                if n == held_for or late <= self.lateness.seconds:
+                    self.lateness.observe(late)
             self.schedule.observe(self._last_sequence, arrival, self.record_rate)
         self._listener.on_batch(WrenchBatch(wrench, status, seq, t_receive, worst,
                                             arrival if self.stamp_arrivals else 0))
