@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import struct
 
-from ff_cdr.stamped import NS_PER_S, CdrError
+from ff_cdr.stamped import NS_PER_S, CdrError, read_stamped_header
 
-_ORDERS = {b"\x00\x01": "<", b"\x00\x00": ">"}
 _BODY = 4           # CDR offsets are counted from the end of the encapsulation header
 
 
@@ -38,14 +37,7 @@ class JointStateReader:
             CdrError: the bytes are not a serialized JointState (encapsulation, lengths).
         """
         size = len(data)
-        if size < 16:
-            raise CdrError(f"{size} bytes: shorter than a header")
-        order = _ORDERS.get(bytes(data[:2]))
-        if order is None:
-            raise CdrError(f"encapsulation {bytes(data[:2]).hex()}: not plain CDR")
-        sec, nanosec, frame_length = struct.unpack_from(order + "iII", data, 4)
-        if not 1 <= frame_length <= size - 16:
-            raise CdrError(f"frame id length {frame_length} in a message of {size} bytes")
+        order, sec, nanosec, frame_length = read_stamped_header(data)
         start = _align(16 + frame_length, 4)
         known = self._names.get((order, start))
         if known is not None and data[start:start + len(known[0])] == known[0]:

@@ -39,6 +39,30 @@ class CdrError(ValueError):
     """A message that cannot be packed, or bytes that are not the expected message."""
 
 
+#: Plain CDR encapsulations (RTPS serialized payload header) -> struct byte order.
+CDR_ORDERS = {b"\x00\x01": "<", b"\x00\x00": ">"}
+
+
+def read_stamped_header(data: bytes) -> tuple[str, int, int, int]:
+    """Return (struct byte order, stamp sec, stamp nanosec, frame id length incl. NUL) of a
+    serialized message that starts with a std_msgs/Header.
+
+    Raises:
+        CdrError: shorter than a header, not plain CDR, or a frame id length that does not
+            fit in the message.
+    """
+    size = len(data)
+    if size < 16:
+        raise CdrError(f"{size} bytes: shorter than a header")
+    order = CDR_ORDERS.get(bytes(data[:2]))
+    if order is None:
+        raise CdrError(f"encapsulation {bytes(data[:2]).hex()}: not plain CDR")
+    sec, nanosec, frame_length = struct.unpack_from(order + "iII", data, 4)
+    if not 1 <= frame_length <= size - 16:
+        raise CdrError(f"frame id length {frame_length} in a message of {size} bytes")
+    return order, sec, nanosec, frame_length
+
+
 class StampedPacker:
     """Packs messages of one type and one ``frame_id``: a header, then fixed fields.
 
@@ -144,13 +168,9 @@ class StampedReader:
         size = len(data)
         if size < _STRING_START:
             raise CdrError(f"{size} bytes: shorter than a header")
-        kind = bytes(data[:2])
-        if kind == b"\x00\x01":
-            order = "<"
-        elif kind == b"\x00\x00":
-            order = ">"
-        else:
-            raise CdrError(f"encapsulation {kind.hex()}: not plain CDR")
+        order = CDR_ORDERS.get(bytes(data[:2]))
+        if order is None:
+            raise CdrError(f"encapsulation {bytes(data[:2]).hex()}: not plain CDR")
         (length,) = struct.unpack_from(order + "I", data, 12)
         fmt = self._formats.get((order, length))
         if fmt is None:

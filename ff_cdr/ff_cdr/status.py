@@ -15,14 +15,13 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-from ff_cdr.stamped import NS_PER_S, CdrError
+from ff_cdr.stamped import NS_PER_S, CdrError, read_stamped_header
 
 #: The fixed fields after the header: (name, struct code, alignment [bytes]).
 FIELDS = (("connected", "?", 1), ("status_bits", "I", 4), ("moving", "?", 1),
           ("position_loop_on", "?", 1), ("orientation_loop_on", "?", 1),
           ("error_latched", "?", 1), ("motor_power_on", "?", 1),
           ("last_completed_id", "I", 4), ("state_age", "d", 8), ("connections", "I", 4))
-_ORDERS = {b"\x00\x01": "<", b"\x00\x00": ">"}
 _BODY = 4           # CDR offsets are counted from the end of the encapsulation header
 
 
@@ -57,14 +56,7 @@ class ControllerStatusReader:
             CdrError: the bytes are not a serialized ControllerStatus.
         """
         size = len(data)
-        if size < 16:
-            raise CdrError(f"{size} bytes: shorter than a header")
-        order = _ORDERS.get(bytes(data[:2]))
-        if order is None:
-            raise CdrError(f"encapsulation {bytes(data[:2]).hex()}: not plain CDR")
-        sec, nanosec, frame_length = struct.unpack_from(order + "iII", data, 4)
-        if not 1 <= frame_length <= size - 16:
-            raise CdrError(f"frame id length {frame_length} in a message of {size} bytes")
+        order, sec, nanosec, frame_length = read_stamped_header(data)
         layout = self._layouts.get((order, frame_length))
         if layout is None:
             layout = self._layouts[(order, frame_length)] = _layout(order, frame_length)
