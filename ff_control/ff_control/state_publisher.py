@@ -34,7 +34,6 @@ from ff_control.kinematics import JOINT_NAMES, SENSOR_YAW, Kinematics, Kinematic
 from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 
 NODE_NAME = "state_publisher"
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 TF_DEPTH = 100  # tf2's own listener queue depth
@@ -171,7 +170,7 @@ def main(args=None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print(f"{NODE_NAME} ready", flush=True)
-        signals.spin(executor, SIGNAL_POLL)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -8,7 +8,7 @@ would shut the context down at the signal, while such a thread still publishes. 
     signals = StopSignals()
     try:
         ...build the nodes, add them to the executor...
-        received = signals.spin(executor, poll=0.05)
+        received = signals.spin(executor)
     finally:
         signals.start_cleanup(limit=12.0)
         ...stop the threads, then the executor, the nodes and last the context...
@@ -27,6 +27,9 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: supervisor waits after its SIGINT (``ff_tools.processes.ChildSpec.stop_timeout``), so a
 #: stuck clean-up ends itself with every thread's stack before the SIGTERM and SIGKILL.
 CLEANUP_LIMIT = 6.0
+#: [s] longest wait of a node's spin loop (:meth:`StopSignals.spin`), i.e. how late it sees
+#: a stop signal.
+SIGNAL_POLL = 0.1
 
 
 class StopSignals:
@@ -53,7 +56,7 @@ class StopSignals:
     def _on_signal(self, signum: int, _frame) -> None:
         self.received = signal.Signals(signum).name
 
-    def spin(self, executor, poll: float) -> str | None:
+    def spin(self, executor, poll: float = SIGNAL_POLL) -> str | None:
         """Spin ``executor`` until a stop signal arrives or its context is shut down.
 
         Args:

@@ -215,7 +215,7 @@ def run_node(port: int) -> int:
     print(f"live_view ready: {live.url} (Foxglove: open connection, Foxglove WebSocket)",
           flush=True)
     try:
-        signals.spin(executor, 0.1)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -39,7 +39,6 @@ from .bag import BagError, BagWriter, recover
 # Parameter events and node logs are not experiment data; name them to record them.
 DEFAULT_EXCLUDE = r"^/(parameter_events|rosout)$"
 DRAIN_LIMIT = 1000  # messages taken per callback before the executor serves others
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 #: [s] the stop's limit: the bag's last chunk and summary written; below the 20 s a
 #: supervisor gives the recorder (ff_tools.cell), so a stuck finalise names itself first.
 CLEANUP_LIMIT = 15.0
@@ -259,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     executor.add_node(node)
     print(f"recorder ready: {args.bag}", flush=True)
     try:
-        signals.spin(executor, SIGNAL_POLL)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

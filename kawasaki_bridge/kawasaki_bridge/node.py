@@ -46,7 +46,7 @@ from ff_interfaces.action import Move
 from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from ff_params.ros import declare as declare_parameters
-from ff_shutdown import StopSignals, enable_stack_dumps
+from ff_shutdown import SIGNAL_POLL, StopSignals, enable_stack_dumps
 from kawasaki_bridge import limits, trace
 from kawasaki_bridge import params as bridge_params
 from kawasaki_bridge import protocol as p
@@ -95,7 +95,6 @@ class _Sent:
     message: str
     code: int
     joints: tuple | None
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 STOP_LIMIT = 12.0  # [s] the clean-up after a stop signal takes at most this long
 
 
@@ -662,7 +661,7 @@ def main(args: list[str] | None = None) -> int:
         node.get_logger().info(
             f"D71 at {node.cfg['controller_host']}:{node.cfg['controller_port']}")
         print("kawasaki_bridge ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -44,7 +44,6 @@ from netft_node.kalman import WrenchKalman
 from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
 
 NODE_NAME = "netft_node"
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
 
 
@@ -413,7 +412,7 @@ def main(args: list[str] | None = None) -> int:
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         print("netft_node ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -46,7 +46,6 @@ NODE_NAME = "sim_cell"
 FLAG_PARAMS = {"host": "host", "d71_port": "d71_port", "netft_port": "netft_port",
                "http_port": "http_port", "d71": "d71_backend"}
 D71_NAMES = {param.name for param in d71_config.PARAMETERS}
-SIGNAL_POLL = 0.1   # [s] the spin loop looks at the stop flag this often
 
 
 class SimCellNode(Node):
@@ -292,7 +291,7 @@ def main(args: list[str] | None = None) -> int:
         backend = getattr(node.d71, "description", "emulator")
         node.get_logger().info(f"D71 {backend} on {node.d71.host}:{node.d71.port}")
         print("sim_cell ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
