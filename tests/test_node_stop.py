@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import signal
 import socket
+import time
 
 import pytest
 
 from ff_shutdown.stacks import DUMP_SIGNAL
 from ff_tools.processes import catches
-from support import free_port, node_argv
+from support import CellPorts, cell_children, free_port, node_argv
 
 pytestmark = pytest.mark.integration
 
@@ -53,3 +54,30 @@ def test_sim_cell_stops_on_its_flag_and_a_second_signal_does_not_cut_the_cleanup
     assert "Traceback" not in out and "KeyboardInterrupt" not in out, out
     with pytest.raises(OSError):        # the emulators' sockets are closed
         socket.create_connection(("127.0.0.1", ports[0]), timeout=2.0).close()
+
+
+def test_a_stop_during_the_imports_ends_every_node_at_once_with_0_and_no_traceback(
+        processes, tmp_path):
+    # Each node as bringup starts it. Once SIGTERM is caught (Python's own SIGINT handler is
+    # there from the start; SIGTERM is caught only by ff_shutdown's flag) the node is still in
+    # its imports (rclpy, numpy, scipy, pinocchio): the signal must end it there, with 0.
+    specs = cell_children(CellPorts(), record=tmp_path / "bag", live_port=free_port())
+    assert {s.name for s in specs} == {"recorder", "sim_cell", "kawasaki_bridge", "netft_node",
+                                       "ff_control", "state_publisher", "live_view"}
+    started = []
+    for i, spec in enumerate(specs):
+        sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
+        child = processes(spec.argv, name=spec.name, env=spec.env)
+        deadline = time.monotonic() + 30.0
+        while not catches(child.pid, signal.SIGTERM) and child.alive():
+            assert time.monotonic() < deadline, f"{spec.name} never caught SIGTERM"
+            time.sleep(0.001)
+        child.signal(sig)
+        started.append((spec.name, sig, child))
+    for name, sig, child in started:
+        code = child.wait(30.0)
+        out = child.output()
+        assert code == 0, (name, code, out)
+        assert f"{name}: {sig.name} during start-up: stopping before the node is built" in out, (
+            name, out)
+        assert "Traceback" not in out and "ready" not in out, (name, out)

@@ -432,8 +432,10 @@ def main(args=None) -> int:
     context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early("ff_control"):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     control = sensing = emergency = executor = spinner = gc_trace = None
     code = 0
     try:

@@ -12,6 +12,11 @@ Foxglove show the arm, the sensor frame and the tool where the control law has t
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the imports below: a Ctrl-C meanwhile is only a flag
+    from ff_shutdown import catch_stop_early
+
+    catch_stop_early()
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -156,8 +161,10 @@ def main(args=None) -> int:
     executor, the node and last the context go.
     """
     enable_stack_dumps()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early(NODE_NAME):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
         try:

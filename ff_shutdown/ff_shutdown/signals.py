@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import faulthandler
 import signal
+import sys
 
 #: The signals that stop a node: Ctrl-C and a supervisor's SIGINT, then its SIGTERM.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -30,6 +31,30 @@ CLEANUP_LIMIT = 6.0
 #: [s] longest wait of a node's spin loop (:meth:`StopSignals.spin`), i.e. how late it sees
 #: a stop signal.
 SIGNAL_POLL = 0.1
+
+class _Startup:
+    """A stop signal that came before :class:`StopSignals` existed (:func:`catch_stop_early`)."""
+
+    received: str | None = None
+
+    @classmethod
+    def on_signal(cls, signum: int, _frame) -> None:
+        cls.received = cls.received or signal.Signals(signum).name
+
+
+def catch_stop_early() -> None:
+    """Make SIGINT and SIGTERM only a flag from now on, until :class:`StopSignals` takes over.
+
+    The first statement of a node process's entry point (``__main__.py``, or a module run as
+    ``python -m``), before its heavy imports: rclpy, numpy, scipy or pinocchio take seconds to
+    import, and a Ctrl-C meanwhile would otherwise be a KeyboardInterrupt traceback out of
+    an import (exit -2; a SIGTERM: killed, -15). :class:`StopSignals` sees the signal
+    (:meth:`StopSignals.stopped_early`), and main() then ends with 0 before building its node.
+    Main thread only (``signal.signal``).
+    """
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _Startup.on_signal)
+
 
 
 class StopSignals:
@@ -49,12 +74,24 @@ class StopSignals:
     """
 
     def __init__(self) -> None:
-        self.received: str | None = None
+        self.received: str | None = _Startup.received   # one during the imports counts too
         for sig in STOP_SIGNALS:
             signal.signal(sig, self._on_signal)
 
     def _on_signal(self, signum: int, _frame) -> None:
         self.received = signal.Signals(signum).name
+
+    def stopped_early(self, name: str) -> bool:
+        """True if a stop signal has come already, before the node ``name`` is built.
+
+        main() then returns 0 at once: nothing is connected yet, so there is nothing to stop.
+        Says so on stderr (the node's log).
+        """
+        if self.received is None:
+            return False
+        print(f"{name}: {self.received} during start-up: stopping before the node is built",
+              file=sys.stderr, flush=True)
+        return True
 
     def spin(self, executor, poll: float = SIGNAL_POLL) -> str | None:
         """Spin ``executor`` until a stop signal arrives or its context is shut down.

@@ -18,6 +18,11 @@ replayed to each new subscriber); channels are advertised as topics appear on th
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the imports: a Ctrl-C meanwhile is only a flag
+    from ff_shutdown import catch_stop_early
+
+    catch_stop_early()
+
 import argparse
 import math
 import re
@@ -191,7 +196,7 @@ class _Listener:
 
 
 def run_node(port: int) -> int:
-    """Serve the cell's DDS graph until SIGINT/SIGTERM."""
+    """Serve the cell's DDS graph until SIGINT/SIGTERM; 0 at once on one during start-up."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -201,6 +206,9 @@ def run_node(port: int) -> int:
     from .live_node import LiveNode
 
     enable_stack_dumps()
+    signals = StopSignals()     # a flag, not rclpy's KeyboardInterrupt inside the executor
+    if signals.stopped_early("live_view"):
+        return 0
 
     try:
         live = LiveServer(port)
@@ -208,7 +216,6 @@ def run_node(port: int) -> int:
         print(f"live_view: {err}", file=sys.stderr, flush=True)
         return 2
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    signals = StopSignals()     # a flag, not rclpy's KeyboardInterrupt inside the executor
     node = LiveNode(live)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -18,6 +18,11 @@ it, since the plots mark goals and their error from those two topics.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the imports below: a Ctrl-C meanwhile is only a flag
+    from ff_shutdown import catch_stop_early
+
+    catch_stop_early()
+
 import argparse
 import importlib
 import re
@@ -234,7 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     from ff_shutdown import StopSignals, enable_stack_dumps
 
     enable_stack_dumps()
-
+    signals = StopSignals()
+    if signals.stopped_early("recorder"):
+        return 0
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.recover:
         try:
@@ -251,7 +258,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"record: {err}", file=sys.stderr)
         return 2
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    signals = StopSignals()
     node = Recorder(writer, topics=args.topics or None, exclude=args.exclude,
                     include_hidden=args.include_hidden_topics)
     executor = SingleThreadedExecutor()

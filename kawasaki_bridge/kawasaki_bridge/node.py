@@ -644,8 +644,10 @@ def main(args: list[str] | None = None) -> int:
     executor, the node and last the context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early(NODE_NAME):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = stream = None
     executor = MultiThreadedExecutor(num_threads=4)
     stream_executor = SingleThreadedExecutor()

@@ -397,8 +397,10 @@ def main(args: list[str] | None = None) -> int:
     executor, the receiver (in ``destroy_node``), the node and last the context go.
     """
     enable_stack_dumps()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early("netft_node"):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
         try:

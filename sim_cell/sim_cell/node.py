@@ -279,10 +279,12 @@ def main(args: list[str] | None = None) -> int:
     (past it every thread's stack goes to the log and the process exits 1).
     """
     enable_stack_dumps()
+    signals = StopSignals()
+    if signals.stopped_early("sim_cell"):
+        return 0
     argv = sys.argv if args is None else args
     flags = parse_flags(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    signals = StopSignals()
     node = executor = None
     try:
         node = SimCellNode(flags)
