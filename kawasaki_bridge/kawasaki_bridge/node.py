@@ -46,7 +46,7 @@ from ff_interfaces.action import Move
 from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from ff_params.ros import declare as declare_parameters
-from ff_shutdown import SIGNAL_POLL, StopSignals, enable_stack_dumps
+from ff_shutdown import CLEANUP_LIMIT, SIGNAL_POLL, StopSignals, enable_stack_dumps
 from kawasaki_bridge import limits, trace
 from kawasaki_bridge import params as bridge_params
 from kawasaki_bridge import protocol as p
@@ -95,7 +95,6 @@ class _Sent:
     message: str
     code: int
     joints: tuple | None
-STOP_LIMIT = 12.0  # [s] the clean-up after a stop signal takes at most this long
 
 
 def zyz_to_quaternion(o: float, a: float, t: float) -> tuple[float, float, float, float]:
@@ -676,7 +675,13 @@ def main(args: list[str] | None = None) -> int:
         # If the clean-up (or the interpreter's join of rclpy's worker threads after it)
         # ever hangs, every thread's stack goes to stderr and the process exits 1: a stuck
         # bridge is named, never silent (the D71's watchdog holds the robot meanwhile).
-        signals.start_cleanup(limit=STOP_LIMIT)
+        # CLEANUP_LIMIT (6 s) is below a supervisor's 8 s before its SIGTERM, so the limit
+        # fires under bringup too. The clean-up sends the robot nothing: the I/O thread ends
+        # and resets the link (the controller holds on its loss; ff_control, stopped first,
+        # has held it already). Its bounded waits add up to 12 s only if every one times
+        # out (stream 2 + I/O thread 2 + listeners 2 + goals 3 + executors 3), i.e. when it
+        # is stuck, which is what the limit is for; a stop normally takes well under 1 s.
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
         if node is not None:
             # The I/O thread first (pending commands fail, running goals wake and end),
             # then the executor's threads, the node, and last the context.
