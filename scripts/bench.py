@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -38,7 +39,7 @@ import time
 from pathlib import Path
 
 from ff_tools.bench.common import ROOT, Row, load_average
-from ff_tools.processes import StopRequested, stop_on_signals
+from ff_tools.processes import StopRequested, stop_on_signals, wait_until
 
 RESULTS = ROOT / "bench" / "results.json"
 CHILD_STOP_TIMEOUT = 120.0  # [s] a benchmark stopping its cell after a signal
@@ -102,8 +103,8 @@ def run_child(name: str, args: argparse.Namespace, argv: list[str]) -> dict:
         t0 = time.monotonic()
         with open(log, "wb") as sink:
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=sink, stderr=subprocess.STDOUT)
-            try:
-                proc.wait()
+            try:    # a polled wait: the deferred stop is raised here, not inside Popen's lock
+                wait_until(lambda: proc.poll() is not None, math.inf, 0.05)
             except StopRequested:
                 print(f"\nbench: stopping {name} (pid {proc.pid}) and its cell", flush=True)
                 proc.send_signal(signal.SIGTERM)
@@ -210,7 +211,7 @@ def main() -> int:
     for name in names:
         print(f"running {name} ...", flush=True)
         try:
-            with stop_on_signals():
+            with stop_on_signals(deferred=True):
                 data = run_child(name, args, argv)
         except StopRequested as stop:
             print(f"bench: {stop}: stopped during {name}; results not written", flush=True)

@@ -35,6 +35,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def run(args) -> Path:
     from ff_tools.operator import Operator
+    from ff_tools.processes import pause, wait_until
     from ff_tools.simcell import Cell
 
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_ff_samples_"))
@@ -51,23 +52,23 @@ def run(args) -> Path:
         op.wait_ready()
         load = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                 for _ in range(args.busy)]
-        time.sleep(3.0)
+        pause(3.0)
         t_end = time.monotonic() + args.seconds
         while time.monotonic() < t_end:
             if args.no_goals:
-                time.sleep(0.5)
+                pause(0.5)
                 continue
             goal = op.start_goal(0, duration=5.0)
             if not goal.handle.accepted:
                 ends["rejected"] += 1
-                time.sleep(0.5)
+                pause(0.5)
                 continue
             for _ in range(10):
                 op.apply(force=(10.0, 0.0, 0.0))
-                time.sleep(0.05)
-            goal.done.wait(30.0)
+                pause(0.05)
+            wait_until(goal.done.is_set, 30.0)
             op.release()
-            time.sleep(0.3)
+            pause(0.3)
             if goal.result is not None:
                 ends[goal.result.reason] += 1
                 if goal.result.reason == goal.result.REASON_SENSOR_STALE:
@@ -114,7 +115,9 @@ def main(argv=None) -> int:
 
     args = parse_args(argv)
     try:
-        with stop_on_signals():     # Ctrl-C unwinds through run()'s clean-up
+        # Ctrl-C unwinds through run()'s clean-up, raised where it waits (pause, wait_until),
+        # never inside a lock the operator's threads share.
+        with stop_on_signals(deferred=True):
             trace = run(args)
     except StopRequested as stop:
         print(f"stopped by {stop}", file=sys.stderr)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ff_tools.domain import claim_domain_id
-from ff_tools.processes import ChildSpec, Supervisor, SupervisorError, stop_on_signals
+from ff_tools.processes import ChildSpec, Supervisor, SupervisorError, pause, stop_on_signals
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -106,7 +106,7 @@ def _mean_force(client, seconds: float = 0.5) -> tuple[float, float, float]:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         samples.append(_force(client))
-        time.sleep(0.02)
+        pause(0.02)
     return tuple(sum(s[i] for s in samples) / len(samples) for i in range(3))
 
 
@@ -119,7 +119,7 @@ def step_bias(client) -> str:
     response = client.trigger("/netft/bias", 15.0)
     if not response.success:
         raise StepFailed(f"/netft/bias refused: {response.message}")
-    time.sleep(0.5)
+    pause(0.5)
     residual = _mean_force(client)
     if max(abs(v) for v in residual) > 2.0:
         raise StepFailed(f"F* at rest {_round(residual)} N after the tare")
@@ -133,11 +133,11 @@ def step_position(client) -> str:
     client.prime_push()     # pushes reach sim_cell at once from here (no ack wait per push)
     start, _ = _flange(client)
     handle = client.start_feedback(make_goal("position"))
-    time.sleep(1.0)
+    pause(1.0)
     client.push(force=(PUSH_FORCE, 0.0, 0.0))
-    time.sleep(PUSH_S)
+    pause(PUSH_S)
     client.push()
-    time.sleep(2.0)
+    pause(2.0)
     pushed, _ = _flange(client)
     cancelled = client.cancel_all()
     status, result = client.result(handle, 20.0)
@@ -156,11 +156,11 @@ def step_orientation(client) -> str:
 
     before = list(client.state.joints.position)
     handle = client.start_feedback(make_goal("orientation"))
-    time.sleep(1.0)
+    pause(1.0)
     client.push(torque=(0.0, 0.0, PUSH_TORQUE))
-    time.sleep(3.0)
+    pause(3.0)
     client.push()
-    time.sleep(2.0)
+    pause(2.0)
     after = list(client.state.joints.position)
     client.cancel_all()
     _status, result = client.result(handle, 20.0)
@@ -338,5 +338,7 @@ def _summary(demo: Demo, bag: Path, plots: Path) -> int:
 
 
 if __name__ == "__main__":
-    with stop_on_signals():    # SIGTERM, like Ctrl-C, stops the cell it started
+    # SIGTERM, like Ctrl-C, stops the cell it started. Deferred: raised where the main thread
+    # waits (pause, the supervisor's and CellClient's polled waits), never inside a lock.
+    with stop_on_signals(deferred=True):
         sys.exit(main())

@@ -36,7 +36,7 @@ import numpy as np
 from ff_tools.cell import cell_env
 from ff_tools.domain import claim_domain_id
 from ff_tools.operator import Operator
-from ff_tools.processes import stop_on_signals
+from ff_tools.processes import pause, stop_on_signals, wait_until
 from ff_tools.simcell import WORK_JOINTS, Cell
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -90,17 +90,17 @@ def run(args: argparse.Namespace) -> dict:
             r = op.start_goal(mode, duration=args.goal_seconds)
             goals += 1
             # Push during the first half, let go for the second.
-            time.sleep(0.5)
+            pause(0.5)
             if mode == 0:
                 op.apply(force=tuple(rng.uniform(-15.0, 15.0, 3) * (1, 1, 0.3)))
             else:
                 op.apply(torque=(0.0, 0.0, float(rng.uniform(-1.5, 1.5))))
-            time.sleep(args.goal_seconds / 2)
+            pause(args.goal_seconds / 2)
             op.release()
-            if not r.done.wait(args.goal_seconds + 15.0):
+            if not wait_until(r.done.is_set, args.goal_seconds + 15.0):
                 errors.append(f"goal {goals}: no result")
                 op.cancel(r)
-                r.done.wait(10.0)
+                wait_until(r.done.is_set, 10.0)
             if r.result is None:
                 errors.append(f"goal {goals}: not accepted")
             else:
@@ -164,7 +164,10 @@ def main() -> int:
         parser.error(f"--minutes {args.minutes} must be > 0")
     # Its own ROS domain, DDS on loopback (before rclpy is imported).
     os.environ.update(cell_env(claim_domain_id()))
-    with stop_on_signals():
+    # Deferred: the stop is raised where the main thread waits (pause, wait_until: at most
+    # 20 ms late; a move or goal call of the operator ends first, at most its timeout), never
+    # inside a lock the operator's threads share.
+    with stop_on_signals(deferred=True):
         figures = run(args)
     print(f"soak: {figures['elapsed_min']:.1f} min, {figures['goals']} goals, "
           f"{figures['cycles']} cycles, {figures['d71_motion_commands']} D71 motion commands, "

@@ -37,6 +37,7 @@ from std_srvs.srv import Trigger
 from ff_control.action_client import LockedActionClient as ActionClient
 from ff_interfaces.action import ForceFeedback, Move
 from ff_interfaces.msg import ControllerStatus, JointMoments
+from ff_tools.processes import check_stop
 
 FORCE_FEEDBACK = "/force_feedback"
 CANCEL_SERVICE = "/force_feedback/_action/cancel_goal"
@@ -284,6 +285,7 @@ class CellClient:
         """
         deadline = time.monotonic() + timeout
         while not future.done():
+            check_stop()    # a tool's deferred Ctrl-C (stop_on_signals) ends the wait here
             if time.monotonic() > deadline:
                 raise CellClientError(f"{what}: no answer within {timeout:.1f} s")
             time.sleep(0.01)
@@ -299,6 +301,7 @@ class CellClient:
         """
         deadline = time.monotonic() + timeout
         while not predicate():
+            check_stop()
             if time.monotonic() > deadline:
                 raise CellClientError(f"{what}: not within {timeout:.1f} s")
             time.sleep(0.02)

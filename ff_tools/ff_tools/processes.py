@@ -106,9 +106,13 @@ def check_stop() -> None:
     """Raise :class:`StopRequested` here if a deferred :func:`stop_on_signals` block got its
     first signal and has not raised it yet (a no-op outside such a block).
 
+    Called from another thread it does nothing: the stop is the main thread's to raise.
+
     Raises:
         StopRequested: once per block, naming the signal.
     """
+    if threading.current_thread() is not threading.main_thread():
+        return
     for state in reversed(_deferred):
         if state["requested"] and not state["raised"]:
             state["raised"] = True
@@ -456,13 +460,25 @@ def _size(path: Path) -> int:
 
 
 def wait_until(predicate, timeout: float, interval: float = 0.02) -> bool:
-    """Poll ``predicate`` until it is true (True) or ``timeout`` [s] passes (its last value)."""
+    """Poll ``predicate`` until it is true (True) or ``timeout`` [s] passes (its last value).
+
+    A deferred stop (:func:`stop_on_signals`) raises here (:func:`check_stop`) within
+    ``interval``; so ``wait_until(event.is_set, t)`` is the ``event.wait(t)`` of a tool's main
+    thread that stays responsive to Ctrl-C without a raise inside the event's lock.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
+        check_stop()
         if predicate():
             return True
-        time.sleep(interval)
+        time.sleep(max(0.0, min(interval, deadline - time.monotonic())))
     return bool(predicate())
+
+
+def pause(seconds: float, interval: float = 0.02) -> None:
+    """``time.sleep(seconds)`` that a deferred stop (:func:`check_stop`) ends within
+    ``interval``."""
+    wait_until(lambda: False, seconds, interval)
 
 
 def spawn(argv: list[str], log_path: Path, env: dict[str, str] | None = None,

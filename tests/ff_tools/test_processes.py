@@ -22,6 +22,7 @@ from ff_tools.processes import (
     catches,
     check_stop,
     exit_status,
+    pause,
     stop_on_signals,
 )
 from support import pid_gone, wait_until
@@ -225,6 +226,38 @@ def test_a_deferred_stop_ends_a_wait_for_a_child_that_is_not_ready(tmp_path):
         codes = supervisor.stop_all()
     assert codes == {"never": -signal.SIGINT}       # it was running: stopped by the SIGINT
     assert pid_gone(pid)
+
+
+def test_a_deferred_stop_ends_a_tools_pause_and_event_wait_but_never_raises_in_a_thread():
+    done = threading.Event()
+    thread_saw: list[BaseException] = []
+
+    def worker() -> None:       # a worker thread's wait: the stop is not its to raise
+        try:
+            wait_until(done.is_set, 60.0)
+        except BaseException as err:  # noqa: BLE001 - any raise here is the failure
+            thread_saw.append(err)
+
+    thread = threading.Thread(target=worker)
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    reached = []
+    try:
+        with stop_on_signals(deferred=True):
+            thread.start()
+            timer.start()
+            with pytest.raises(StopRequested, match="SIGINT"):
+                pause(60.0)                     # a tool's time.sleep: ends at the signal
+            reached.append("pause")
+            timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM))
+            timer.start()
+            assert not wait_until(done.is_set, 0.6)    # later signals are ignored
+            reached.append("wait")
+    finally:
+        timer.join()
+        done.set()
+        thread.join(10.0)
+    assert reached == ["pause", "wait"]
+    assert not thread.is_alive() and thread_saw == []
 
 
 STUCK = ("import signal, sys, time\n"
