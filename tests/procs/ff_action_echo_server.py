@@ -48,7 +48,7 @@ def main() -> None:
     executor = MultiThreadedExecutor()
     executor.add_node(node)
     try:
-        signals.spin(executor, 0.1)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
