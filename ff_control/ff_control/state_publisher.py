@@ -12,6 +12,11 @@ Foxglove show the arm, the sensor frame and the tool where the control law has t
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the imports below: a Ctrl-C meanwhile is only a flag
+    from ff_shutdown import catch_stop_early
+
+    catch_stop_early()
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -34,7 +39,6 @@ from ff_control.kinematics import JOINT_NAMES, SENSOR_YAW, Kinematics, Kinematic
 from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 
 NODE_NAME = "state_publisher"
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 TF_DEPTH = 100  # tf2's own listener queue depth
@@ -157,8 +161,10 @@ def main(args=None) -> int:
     executor, the node and last the context go.
     """
     enable_stack_dumps()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early(NODE_NAME):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
         try:
@@ -171,7 +177,7 @@ def main(args=None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print(f"{NODE_NAME} ready", flush=True)
-        signals.spin(executor, SIGNAL_POLL)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

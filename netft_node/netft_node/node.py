@@ -44,7 +44,6 @@ from netft_node.kalman import WrenchKalman
 from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
 
 NODE_NAME = "netft_node"
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
 
 
@@ -398,8 +397,10 @@ def main(args: list[str] | None = None) -> int:
     executor, the receiver (in ``destroy_node``), the node and last the context go.
     """
     enable_stack_dumps()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early("netft_node"):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
         try:
@@ -413,7 +414,7 @@ def main(args: list[str] | None = None) -> int:
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         print("netft_node ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
