@@ -18,6 +18,11 @@ it, since the plots mark goals and their error from those two topics.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before the imports below: a Ctrl-C meanwhile is only a flag
+    from ff_shutdown import catch_stop_early
+
+    catch_stop_early()
+
 import argparse
 import importlib
 import re
@@ -39,7 +44,6 @@ from .bag import BagError, BagWriter, recover
 # Parameter events and node logs are not experiment data; name them to record them.
 DEFAULT_EXCLUDE = r"^/(parameter_events|rosout)$"
 DRAIN_LIMIT = 1000  # messages taken per callback before the executor serves others
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
 #: [s] the stop's limit: the bag's last chunk and summary written; below the 20 s a
 #: supervisor gives the recorder (ff_tools.cell), so a stuck finalise names itself first.
 CLEANUP_LIMIT = 15.0
@@ -235,7 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     from ff_shutdown import StopSignals, enable_stack_dumps
 
     enable_stack_dumps()
-
+    signals = StopSignals()
+    if signals.stopped_early("recorder"):
+        return 0
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.recover:
         try:
@@ -252,14 +258,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"record: {err}", file=sys.stderr)
         return 2
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    signals = StopSignals()
     node = Recorder(writer, topics=args.topics or None, exclude=args.exclude,
                     include_hidden=args.include_hidden_topics)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     print(f"recorder ready: {args.bag}", flush=True)
     try:
-        signals.spin(executor, SIGNAL_POLL)
+        signals.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -46,7 +46,7 @@ from ff_interfaces.action import Move
 from ff_interfaces.msg import ControllerStatus
 from ff_interfaces.srv import ControllerLoop
 from ff_params.ros import declare as declare_parameters
-from ff_shutdown import StopSignals, enable_stack_dumps
+from ff_shutdown import CLEANUP_LIMIT, SIGNAL_POLL, StopSignals, enable_stack_dumps
 from kawasaki_bridge import limits, trace
 from kawasaki_bridge import params as bridge_params
 from kawasaki_bridge import protocol as p
@@ -95,8 +95,6 @@ class _Sent:
     message: str
     code: int
     joints: tuple | None
-SIGNAL_POLL = 0.1  # [s] the spin loop looks at the stop flag this often
-STOP_LIMIT = 12.0  # [s] the clean-up after a stop signal takes at most this long
 
 
 def zyz_to_quaternion(o: float, a: float, t: float) -> tuple[float, float, float, float]:
@@ -645,8 +643,10 @@ def main(args: list[str] | None = None) -> int:
     executor, the node and last the context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = StopSignals()
+    if signals.stopped_early(NODE_NAME):
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = stream = None
     executor = MultiThreadedExecutor(num_threads=4)
     stream_executor = SingleThreadedExecutor()
@@ -662,7 +662,7 @@ def main(args: list[str] | None = None) -> int:
         node.get_logger().info(
             f"D71 at {node.cfg['controller_host']}:{node.cfg['controller_port']}")
         print("kawasaki_bridge ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -675,7 +675,13 @@ def main(args: list[str] | None = None) -> int:
         # If the clean-up (or the interpreter's join of rclpy's worker threads after it)
         # ever hangs, every thread's stack goes to stderr and the process exits 1: a stuck
         # bridge is named, never silent (the D71's watchdog holds the robot meanwhile).
-        signals.start_cleanup(limit=STOP_LIMIT)
+        # CLEANUP_LIMIT (6 s) is below a supervisor's 8 s before its SIGTERM, so the limit
+        # fires under bringup too. The clean-up sends the robot nothing: the I/O thread ends
+        # and resets the link (the controller holds on its loss; ff_control, stopped first,
+        # has held it already). Its bounded waits add up to 12 s only if every one times
+        # out (stream 2 + I/O thread 2 + listeners 2 + goals 3 + executors 3), i.e. when it
+        # is stuck, which is what the limit is for; a stop normally takes well under 1 s.
+        signals.start_cleanup(limit=CLEANUP_LIMIT)
         if node is not None:
             # The I/O thread first (pending commands fail, running goals wake and end),
             # then the executor's threads, the node, and last the context.

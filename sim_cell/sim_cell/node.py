@@ -46,7 +46,6 @@ NODE_NAME = "sim_cell"
 FLAG_PARAMS = {"host": "host", "d71_port": "d71_port", "netft_port": "netft_port",
                "http_port": "http_port", "d71": "d71_backend"}
 D71_NAMES = {param.name for param in d71_config.PARAMETERS}
-SIGNAL_POLL = 0.1   # [s] the spin loop looks at the stop flag this often
 
 
 class SimCellNode(Node):
@@ -280,10 +279,12 @@ def main(args: list[str] | None = None) -> int:
     (past it every thread's stack goes to the log and the process exits 1).
     """
     enable_stack_dumps()
+    signals = StopSignals()
+    if signals.stopped_early("sim_cell"):
+        return 0
     argv = sys.argv if args is None else args
     flags = parse_flags(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    signals = StopSignals()
     node = executor = None
     try:
         node = SimCellNode(flags)
@@ -292,7 +293,7 @@ def main(args: list[str] | None = None) -> int:
         backend = getattr(node.d71, "description", "emulator")
         node.get_logger().info(f"D71 {backend} on {node.d71.host}:{node.d71.port}")
         print("sim_cell ready", flush=True)
-        received = signals.spin(executor, SIGNAL_POLL)
+        received = signals.spin(executor)
         if received is not None:
             node.get_logger().info(f"{received}: stopping")
     except (KeyboardInterrupt, ExternalShutdownException):
