@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 import pytest
+from rdt_stream import CAL, WRENCH
 
 from netft_node import rdt
-from netft_node.calibration import Calibration
 from netft_node.errors import CalibrationError
 from netft_node.receiver import (
     Decimator,
@@ -17,11 +17,7 @@ from netft_node.receiver import (
     WakeMargin,
     sleep_for_records,
 )
-from sim_cell.netft_server import NetFTEmulator
 from support import wait_until
-
-WRENCH = np.array([3.0, -1.0, 25.0, 0.5, 0.25, -0.125])
-CAL = Calibration(1e6, 1e6, rdt_rate=1000.0)
 
 
 class Recorder:
@@ -54,14 +50,6 @@ class Recorder:
     def all_rows(self) -> np.ndarray:
         with self.lock:
             return np.concatenate(self.rows) if self.rows else np.empty((0, 6))
-
-
-@pytest.fixture
-def emulator():
-    em = NetFTEmulator(lambda: WRENCH, port=0, http_port=None, rate=1000, noise=False)
-    em.start()
-    yield em
-    em.stop()
 
 
 def make_receiver(port, listener, **kw):

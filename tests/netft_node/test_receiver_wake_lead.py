@@ -7,8 +7,8 @@ import threading
 
 import numpy as np
 import pytest
+from rdt_stream import CAL, WRENCH
 
-from netft_node.calibration import Calibration
 from netft_node.receiver import (
     Lateness,
     NetFTReceiver,
@@ -19,18 +19,8 @@ from netft_node.receiver import (
 from sim_cell.netft_server import NetFTEmulator
 from support import wait_until
 
-WRENCH = np.array([3.0, -1.0, 25.0, 0.5, 0.25, -0.125])
-CAL = Calibration(1e6, 1e6, rdt_rate=1000.0)
 PERIOD_NS = 1_000_000          # 1 kHz
 PHASE_NS = 1_700_000_000_000_000_000
-
-
-@pytest.fixture
-def emulator():
-    em = NetFTEmulator(lambda: WRENCH, port=0, http_port=None, rate=1000, noise=False)
-    em.start()
-    yield em
-    em.stop()
 
 
 class Averaging:
