@@ -41,7 +41,14 @@ from netft_node.calibration import Calibration, fetch_calibration
 from netft_node.cdr import row_stamps
 from netft_node.errors import CalibrationError, NetFTError, ParameterError
 from netft_node.kalman import WrenchKalman
-from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
+from netft_node.receiver import (
+    Decimator,
+    NetFTReceiver,
+    RawBatch,
+    SoftwareTare,
+    WakeMargin,
+    WrenchBatch,
+)
 
 NODE_NAME = "netft_node"
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
@@ -157,9 +164,26 @@ class NetFTNode(Node):
                                f"publishing every {factor} record(s)")
 
     # --- data (receiver thread) ----------------------------------------------------------
-    def on_batch(self, batch: WrenchBatch) -> None:
+    def on_raw_batch(self, batch: RawBatch) -> None:
         if not self.context.ok():
             return  # shutting down (SIGINT shuts the context before destroy_node runs)
+        try:
+            if batch.status_or & _ERROR_BITS and not self.p.publish_faulty:
+                self._on_batch(batch.decoded())
+                return
+            # The usual drain: the counts scaled straight into the decimator's buffer.
+            stamp_ns = (time.time_ns() if self._system_clock
+                        else self.get_clock().now().nanoseconds)
+            decimator = self._decimator
+            averaged = decimator.push_counts(batch.counts, batch.scale)
+            self._publish(decimator, decimator.rows, averaged, stamp_ns, batch.arrival_ns)
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
+
+    def on_batch(self, batch: WrenchBatch) -> None:
+        if not self.context.ok():
+            return
         try:
             self._on_batch(batch)
         except _rclpy.RCLError:
@@ -179,34 +203,40 @@ class NetFTNode(Node):
             wrench = wrench[keep]
             if not len(wrench):
                 return
+        stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
+        decimator = self._decimator
+        self._publish(decimator, wrench, decimator.push(wrench), stamp_ns, batch.arrival_ns)
+
+    def _publish(self, decimator: Decimator, wrench: np.ndarray, averaged: np.ndarray,
+                 stamp_ns: int, arrival_ns: int) -> None:
+        """Tare, publish the completed averages and filter: the rows of one batch
+        (``wrench``, (n, 6) in N and N·m) and the averages they completed."""
         self._tare.feed(wrench)
-        start_tare = self._start_tare
-        if start_tare is not None and start_tare.is_set() and not self._start_tare_announced:
-            self._start_tare_announced = True
-            self._publish_bias_offset(self._tare.offset)
+        if not self._start_tare_announced:
+            start_tare = self._start_tare
+            if start_tare is not None and start_tare.is_set():
+                self._start_tare_announced = True
+                self._publish_bias_offset(self._tare.offset)
         offset = self._tare.offset
         # Attribute reads are atomic: the lock only for the read-and-clear of the flag.
-        decimator, kalman = self._decimator, self._kalman
+        kalman = self._kalman
         if self._reset_kalman:
             with self._lock:
                 reset_kalman, self._reset_kalman = self._reset_kalman, False
             if reset_kalman and kalman is not None:
                 kalman.reset()  # here, in the thread that runs the filter
-        stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
-        averaged = decimator.push(wrench)
-        period_ns = decimator.factor * 1e9 / self._rate if self._rate else 0.0
         if len(averaged):
-            self._publish_rows(self._pub, averaged - offset, stamp_ns, period_ns)
+            self._publish_rows(self._pub, averaged - offset, stamp_ns, decimator.factor)
             self._published += len(averaged)   # written by this thread only
             if self._trace is not None:
-                self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
+                self._trace.published(arrival_ns, stamp_ns, time.time_ns())
         if kalman is not None:
             filtered = kalman.filter(wrench)
             n = decimator.factor
             picks = np.flatnonzero((self._phase + np.arange(1, len(wrench) + 1)) % n == 0)
             self._phase = (self._phase + len(wrench)) % n
             if len(picks):
-                self._publish_rows(self._fpub, filtered[picks] - offset, stamp_ns, period_ns)
+                self._publish_rows(self._fpub, filtered[picks] - offset, stamp_ns, n)
                 self._published_filtered += len(picks)
 
     def records_wanted(self) -> int:
@@ -215,12 +245,16 @@ class NetFTNode(Node):
         decimator = self._decimator      # an atomic read: no lock on this path
         return decimator.missing if decimator.factor > 1 else 0
 
-    def _publish_rows(self, pub, rows: np.ndarray, stamp_ns: int, period_ns: float) -> None:
+    def _publish_rows(self, pub, rows: np.ndarray, stamp_ns: int, factor: int) -> None:
+        """Publish (m, 6) rows, the newest stamped ``stamp_ns``, the older ones an average
+        (``factor`` records) apart before it."""
         pack = self._packer.pack
-        if len(rows) == 1:       # the usual batch: one average, stamped when it was read
-            pub.publish(pack(stamp_ns, rows[0].tolist()))
+        values = rows.tolist()
+        if len(values) == 1:       # the usual batch: one average, stamped when it was read
+            pub.publish(pack(stamp_ns, values[0]))
             return
-        for stamp, row in zip(row_stamps(stamp_ns, len(rows), period_ns), rows.tolist(),
+        period_ns = factor * 1e9 / self._rate if self._rate else 0.0
+        for stamp, row in zip(row_stamps(stamp_ns, len(values), period_ns), values,
                               strict=True):
             pub.publish(pack(stamp, row))
 

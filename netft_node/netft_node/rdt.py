@@ -208,6 +208,37 @@ def decode_batch(data: bytes | bytearray | memoryview, count: int, scale: np.nda
             records["rdt_sequence"].astype(np.int64))
 
 
+# Larger drains (a backlog) go through numpy: a struct format per count is cached, and one
+# for thousands of records would be compiled for a single use.
+_HEADS_MAX = 64
+_HEADS: dict[int, struct.Struct] = {}
+
+
+def sequences_and_status(data: bytes | bytearray | memoryview, count: int
+                         ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The rdt_sequence numbers and status words of the first ``count`` records, as ints.
+
+    The receiver's per-drain bookkeeping (sequence tracking, the status OR) on Python ints:
+    one ``struct`` call for the usual drain of a few tens of records, where numpy would
+    take some ten array operations. The same values as :func:`decode_batch`'s.
+
+    Raises:
+        RdtProtocolError: ``data`` holds fewer than ``count`` records, or ``count`` < 0.
+    """
+    have = len(data) // RECORD_SIZE
+    if not 0 <= count <= have:
+        raise RdtProtocolError(
+            f"{count} records asked from {len(data)} bytes ({have} whole records)")
+    if count > _HEADS_MAX:
+        records = np.frombuffer(data, dtype=RECORD_DTYPE, count=count)
+        return (tuple(records["rdt_sequence"].tolist()), tuple(records["status"].tolist()))
+    heads = _HEADS.get(count)
+    if heads is None:
+        heads = _HEADS[count] = struct.Struct(">" + "I4xI24x" * count)
+    values = heads.unpack_from(data)
+    return values[0::2], values[1::2]
+
+
 def encode_records(rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.ndarray,
                    counts: np.ndarray) -> bytes:
     """Encode n records at once into ``n * RECORD_SIZE`` bytes.
@@ -337,6 +368,25 @@ class SequenceTracker:
     def highest(self) -> int | None:
         """The highest sequence seen (mod 2^32), None before the first record."""
         return None if self._last is None else self._last & 0xFFFFFFFF
+
+    def continues(self, sequences: tuple[int, ...]) -> bool:
+        """Count a batch that continues the stream without a gap and return True; False
+        (nothing counted) for any other batch, which then goes to :meth:`update`.
+
+        The receiver's usual drain, on the Python ints of :func:`sequences_and_status`:
+        the same test and the same counts as :meth:`update`'s own shortcut.
+        """
+        last, n = self._last, len(sequences)
+        if self._old is not None or last is None or not n:
+            return False
+        first = sequences[0]
+        if first != (last + 1) & 0xFFFFFFFF or sequences[-1] - first != n - 1:
+            return False
+        if n >= 3 and sequences != tuple(range(first, first + n)):
+            return False
+        self.received += n
+        self._last = last + n
+        return True
 
     def update(self, sequences: np.ndarray) -> None:
         """Account for a batch of received sequence numbers, in arrival order."""

@@ -16,6 +16,7 @@ import contextlib
 import ctypes
 import fcntl
 import logging
+import operator
 import select
 import socket
 import struct
@@ -24,6 +25,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import reduce
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -38,6 +40,7 @@ DEFAULT_RCVBUF = 4 * 1024 * 1024  # [bytes] asked for; the kernel caps it (rmem_
 _PR_SET_NAME = 15   # prctl option (linux/prctl.h)
 _SIOCGSTAMPNS = 0x8907  # ioctl: receive time of the last datagram read (linux/sockios.h)
 _SHORT_SLEEP = 0.01  # [s] batching sleeps up to this use time.sleep, longer ones the stop Event
+_STAMP = struct.Struct("@qq")  # struct timespec
 
 
 def last_arrival_ns(sock: socket.socket) -> int:
@@ -47,10 +50,13 @@ def last_arrival_ns(sock: socket.socket) -> int:
     datagrams before it have none. Returns 0 when there is none or the ioctl is refused.
     """
     try:
-        sec, nsec = struct.unpack("@qq", fcntl.ioctl(sock.fileno(), _SIOCGSTAMPNS, bytes(16)))
+        sec, nsec = _STAMP.unpack(fcntl.ioctl(sock.fileno(), _SIOCGSTAMPNS, _NO_STAMP))
     except OSError:
         return 0
     return sec * 1_000_000_000 + nsec
+
+
+_NO_STAMP = bytes(_STAMP.size)
 
 
 def _name_os_thread(name: str) -> None:
@@ -88,6 +94,38 @@ class WrenchBatch(NamedTuple):
     arrival_ns: int = 0
 
 
+class RawBatch(NamedTuple):
+    """Records received together, still in the receiver's buffer: what a listener with an
+    ``on_raw_batch`` method gets instead of a :class:`WrenchBatch`.
+
+    The usual drain then costs no array per field: the listener scales the counts straight
+    into where it keeps them (e.g. :meth:`Decimator.push_counts`), and the bookkeeping is
+    on Python ints. ``counts`` is valid only during the call (the buffer is reused).
+
+    Attributes:
+        counts: (n, 6) big-endian int32 view of Fx .. Tz [counts] in the receive buffer.
+        scale: (6,) SI units per count (N, N·m).
+        status: the n status words.
+        rdt_sequence: the n sequence numbers.
+        t_receive, status_or, arrival_ns: as in :class:`WrenchBatch`.
+    """
+
+    counts: np.ndarray
+    scale: np.ndarray
+    status: tuple[int, ...]
+    rdt_sequence: tuple[int, ...]
+    t_receive: float
+    status_or: int
+    arrival_ns: int = 0
+
+    def decoded(self) -> WrenchBatch:
+        """The same records as a :class:`WrenchBatch` (new arrays: valid after the call),
+        the values of :func:`netft_node.rdt.decode_batch`."""
+        return WrenchBatch(self.counts * self.scale, np.array(self.status, dtype=np.int64),
+                           np.array(self.rdt_sequence, dtype=np.int64), self.t_receive,
+                           self.status_or, self.arrival_ns)
+
+
 class ReceiverListener(Protocol):
     """What the receiver thread calls (from its own thread)."""
 
@@ -99,6 +137,7 @@ class ReceiverListener(Protocol):
 
     def on_calibration(self, calibration: Calibration | None, error: str | None) -> None: ...
 
+    # Optional: ``on_raw_batch(batch: RawBatch)``, called instead of ``on_batch``.
     # Optional: ``records_wanted() -> int``, how many more records the listener needs for
     # its next output (e.g. the rest of a decimated average), 0 for "no preference". With
     # ``NetFTReceiver.record_rate`` set, the receiver then sleeps until they are due (plus
@@ -180,6 +219,12 @@ class NetFTReceiver:
         self._thread: threading.Thread | None = None
         self._buf = bytearray(max_batch_records * rdt.RECORD_SIZE + rdt.MAX_DATAGRAM_SIZE + 1)
         self._view = memoryview(self._buf)
+        # The counts of every record the buffer can hold, as one view made once: a drain
+        # slices it instead of decoding the buffer anew.
+        self._counts = np.frombuffer(self._buf, dtype=rdt.RECORD_DTYPE,
+                                     count=len(self._buf) // rdt.RECORD_SIZE)["counts"]
+        self._on_raw = getattr(listener, "on_raw_batch", None)
+        self._records_wanted = getattr(listener, "records_wanted", None)
         self._scale: np.ndarray | None = None
         self.record_rate = 0.0      # [Hz] nominal; set by the owner once calibrated
         self.stamp_arrivals = False  # hand the kernel's arrival times on in each batch
@@ -207,8 +252,7 @@ class NetFTReceiver:
         # lead): bytes held, and the records the listener wanted when the wait began.
         self._held = 0
         self._hold_for = 0
-        self._rate_window: deque[tuple[float, int]] = deque()
-        self._rate_sum = 0          # records in the window after its first entry
+        self._rate = RecordRate()
         self._bad_log_time = -1e9
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -452,32 +496,34 @@ class NetFTReceiver:
         read = (off - start) // rdt.RECORD_SIZE
         if bad:
             self._log_bad(last_bad, bad)
+        if datagrams or refused:
+            self._count_datagrams(datagrams, bad, refused, last_bad)
         if n and n < self._hold_for and off <= buf_end:
             self._held = off
-            if datagrams or refused:
-                with self._stats_lock:
-                    self._count_datagrams(datagrams, bad, refused, last_bad)
             return read
         if not n:
-            if datagrams or refused:
-                with self._stats_lock:
-                    self._count_datagrams(datagrams, bad, refused, last_bad)
             return 0
         held_for = self._hold_for
         held_due = self._hold_due_ns if held_for and n >= held_for else 0
         self._held = self._hold_for = 0
-        wrench, status, seq = rdt.decode_batch(self._buf, n, self._scale)
-        self._tracker.update(seq)
-        worst = int(np.bitwise_or.reduce(status))
-        with self._stats_lock:   # one acquisition per drain
-            s = self._count_datagrams(datagrams, bad, refused, last_bad)
-            s.records += n
-            s.last_status = int(status[-1])
-            s.worst_status |= worst
-            s.rate = self._update_rate(t_receive, n)
+        # One struct call for the sequence numbers and status words, as Python ints: the
+        # usual drain's bookkeeping without an array (see rdt.sequences_and_status).
+        seq, status = rdt.sequences_and_status(self._buf, n)
+        if not self._tracker.continues(seq):
+            self._tracker.update(np.array(seq, dtype=np.int64))
+        worst = reduce(operator.or_, status) if any(status) else 0
+        s = self._stats   # counters written by this thread only (see stats())
+        s.records += n
+        s.last_status = status[-1]
+        if worst:
+            with self._stats_lock:   # reset_worst_status() reads and clears it
+                s.worst_status |= worst
+        rate = self._rate
+        if t_receive >= rate.next_mark:
+            s.rate = rate.mark(t_receive, s.records)
         arrival = last_arrival_ns(sock) if self.stamp_arrivals or self.anchor_wakes else 0
         self._arrival_ns = arrival if self.anchor_wakes else 0
-        self._last_sequence = int(seq[-1])
+        self._last_sequence = seq[-1]
         if arrival and self.leads():
             if held_due:
                 # The stamp is the last datagram's: the wanted record's own when it was read
@@ -487,23 +533,25 @@ class NetFTReceiver:
                 if n == held_for or late <= self.lateness.seconds:
                     self.lateness.observe(late)
             self.schedule.observe(self._last_sequence, arrival, self.record_rate)
-        self._listener.on_batch(WrenchBatch(wrench, status, seq, t_receive, worst,
-                                            arrival if self.stamp_arrivals else 0))
+        batch = RawBatch(self._counts[:n], self._scale, status, seq, t_receive, worst,
+                         arrival if self.stamp_arrivals else 0)
+        if self._on_raw is not None:
+            self._on_raw(batch)
+        else:
+            self._listener.on_batch(batch.decoded())
         return read
 
     def _count_datagrams(self, datagrams: int, bad: int, refused: int, last_bad: str
-                         ) -> ReceiverStats:
-        # Caller holds _stats_lock.
+                         ) -> None:
         s = self._stats
         s.datagrams += datagrams
         s.bad_datagrams += bad
         s.refused += refused
         if last_bad:
             s.last_bad = last_bad
-        return s
 
     def _wanted(self) -> int:
-        wanted = getattr(self._listener, "records_wanted", None)
+        wanted = self._records_wanted
         return int(wanted()) if wanted is not None else 0
 
     def leads(self) -> bool:
@@ -539,24 +587,12 @@ class NetFTReceiver:
         # wake-up, and the margin past the record is not used.
         if not planned_lead:
             self.margin.observe(early, self.record_rate)
-        with self._stats_lock:
-            self._stats.due_wakes += 1
-            if planned_lead:
-                self._stats.lead_wakes += 1
-            else:
-                self._stats.early_wakes += early
-
-    def _update_rate(self, t: float, n: int) -> float:
-        """Records per second over the last second of drains (O(1) per drain)."""
-        window = self._rate_window
-        if window:
-            self._rate_sum += n       # the first entry's records precede the span
-        window.append((t, n))
-        while len(window) > 2 and t - window[0][0] > 1.0:
-            window.popleft()
-            self._rate_sum -= window[0][1]
-        span = t - window[0][0]
-        return self._rate_sum / span if span > 0 else 0.0
+        s = self._stats
+        s.due_wakes += 1
+        if planned_lead:
+            s.lead_wakes += 1
+        else:
+            s.early_wakes += early
 
     def _log_bad(self, why: str, count: int) -> None:
         now = self._clock()
@@ -570,6 +606,35 @@ class NetFTReceiver:
         with self._stats_lock:
             worst, self._stats.worst_status = self._stats.worst_status, 0
         return worst
+
+
+class RecordRate:
+    """Records per second over about the last second, from the receiver's record counter.
+
+    The receiver marks (time, records so far) at most every ``step`` [s], one comparison a
+    drain in between; the rate is the records since the oldest of the last ``marks`` marks
+    over the time since it, so it spans ``(marks - 1) * step`` to ``marks * step`` [s].
+
+    Args:
+        step: least time between two marks [s].
+        marks: marks kept (>= 2).
+    """
+
+    def __init__(self, step: float = 0.1, marks: int = 11) -> None:
+        if step <= 0 or marks < 2:
+            raise ValueError(f"bad record rate window: step {step} s, {marks} marks")
+        self.step = step
+        self._marks: deque[tuple[float, int]] = deque(maxlen=marks)
+        self.next_mark = -float("inf")   # [s] the receiver calls mark() from then on
+
+    def mark(self, t: float, records: int) -> float:
+        """Record ``records`` (a running total) at time ``t`` [s]; return the rate [Hz]
+        (0 until two marks span some time)."""
+        marks = self._marks
+        marks.append((t, records))
+        self.next_mark = t + self.step
+        t0, r0 = marks[0]
+        return (records - r0) / (t - t0) if t > t0 else 0.0
 
 
 def sleep_for_records(wanted: int, margin_records: float, record_rate: float,
@@ -739,20 +804,31 @@ class WakeMargin:
 class Decimator:
     """Average every ``factor`` consecutive rows of (n, 6) batches (factor 1: pass-through).
 
-    The open average's rows wait in a preallocated (factor, 6) buffer: a batch costs a copy
-    and a sum per completed average, no concatenation of the rest with the new rows.
+    The rows wait in one preallocated (capacity, 6) buffer, each batch written after the
+    open average's rows (scaled there straight from the counts by :meth:`push_counts`):
+    an average is one sum over a slice of it, with no copy of the open rows into place.
+    The start moves on by the rows used; the open rows go back to the front only when a
+    batch would not fit behind them. Every average is the sum of its rows in order, then
+    divided by ``factor``: the same floats, to the bit, whatever the batching.
+
+    Args:
+        factor: rows per average (>= 1).
+        capacity: rows the buffer holds at first (grown for a larger batch).
     """
 
-    def __init__(self, factor: int) -> None:
+    def __init__(self, factor: int, capacity: int = 1024) -> None:
         if factor < 1:
             raise ValueError(f"decimation factor {factor} must be >= 1")
         self.factor = factor
-        self._open = np.empty((factor, 6))
-        self._count = 0   # rows of the open average in _open[:_count]
+        self._rows = np.empty((max(capacity, 2 * factor), 6)) if factor > 1 else _NO_ROWS
+        self._start = 0   # the open average's first row in _rows
+        self._count = 0   # rows of the open average: _rows[_start:_start + _count]
+        # The rows the last push added, scaled (a view: valid until the next push).
+        self.rows = _NO_ROWS
 
     def clear(self) -> None:
         """Drop a partial average (after stale data: never mix old and new records)."""
-        self._count = 0
+        self._start = self._count = 0
 
     @property
     def missing(self) -> int:
@@ -760,32 +836,53 @@ class Decimator:
         return self.factor - self._count
 
     def push(self, rows: np.ndarray) -> np.ndarray:
-        """Return the (m, 6) averages completed by ``rows``."""
-        f = self.factor
-        if f == 1:
+        """Return the (m, 6) averages completed by ``rows`` (n, 6) [any unit]."""
+        if self.factor == 1:
+            self.rows = rows
             return rows
-        have, n = self._count, len(rows)
-        if n == f and not have:
-            # The usual batch (the receiver waits for a whole average): the same sum as
-            # below, without the copy through the open buffer.
-            out = rows.sum(axis=0, keepdims=True)
-            out /= f
-            return out
-        if have + n < f:
-            self._open[have:have + n] = rows
-            self._count = have + n
+        n = len(rows)
+        self._place(n)[...] = rows
+        return self._complete(n)
+
+    def push_counts(self, counts: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """Return the (m, 6) averages completed by ``counts * scale`` ((n, 6) counts, (6,)
+        units per count), scaled into the buffer in one call; :attr:`rows` has them."""
+        if self.factor == 1:
+            self.rows = counts * scale
+            return self.rows
+        n = len(counts)
+        np.multiply(counts, scale, out=self._place(n))
+        return self._complete(n)
+
+    def _place(self, n: int) -> np.ndarray:
+        """Where the next ``n`` rows go: right after the open ones (set as :attr:`rows`)."""
+        start, count = self._start, self._count
+        end = start + count
+        if end + n > len(self._rows):
+            if count + n > len(self._rows):
+                grown = np.empty((2 * (count + n), 6))
+                grown[:count] = self._rows[start:end]
+                self._rows = grown
+            else:
+                self._rows[:count] = self._rows[start:end]
+            self._start, end = 0, count
+        self.rows = self._rows[end:end + n]
+        return self.rows
+
+    def _complete(self, n: int) -> np.ndarray:
+        f, start = self.factor, self._start
+        total = self._count + n
+        if total < f:
+            self._count = total
             return _NO_ROWS
-        head = f - have                    # rows that complete the open average
-        more = (n - head) // f             # further whole averages inside the batch
-        used = head + more * f
-        out = np.empty((1 + more, 6))
-        self._open[have:] = rows[:head]
-        self._open.sum(axis=0, out=out[0])
-        if more:
-            rows[head:used].reshape(more, f, 6).sum(axis=1, out=out[1:])
+        m = total // f
+        used = m * f
+        if m == 1:
+            out = np.add.reduce(self._rows[start:start + f], axis=0, keepdims=True)
+        else:
+            out = np.add.reduce(self._rows[start:start + used].reshape(m, f, 6), axis=1)
         out /= f
-        self._count = n - used
-        self._open[:self._count] = rows[used:]
+        self._start, self._count = start + used, total - used
         return out
 
 

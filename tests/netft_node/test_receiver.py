@@ -13,6 +13,7 @@ from netft_node.errors import CalibrationError
 from netft_node.receiver import (
     Decimator,
     NetFTReceiver,
+    RecordRate,
     SoftwareTare,
     WakeMargin,
     sleep_for_records,
@@ -244,24 +245,28 @@ def test_the_listener_sets_how_long_the_receiver_lets_records_queue(emulator):
     assert np.mean(batches["plain"]) < np.mean(batches["waiting"]) / 2
 
 
-def test_record_rate_over_the_last_second_of_drains(emulator):
-    r = make_receiver(emulator.port, Recorder())
-    try:
-        rng = np.random.default_rng(3)
-        drains, t = [], 0.0
-        for _ in range(3000):
-            t += float(rng.uniform(0.0005, 0.004))
-            n = int(rng.integers(0, 9))
-            drains.append((t, n))
-            got = r._update_rate(t, n)
-            window = [d for d in drains if t - d[0] <= 1.0]
-            k = len(drains) - len(window)
-            window = drains[max(0, min(k, len(drains) - 2)):]     # at least two entries
-            span = t - window[0][0]
-            want = sum(c for _, c in window[1:]) / span if span > 0 else 0.0
-            assert got == pytest.approx(want), len(drains)
-    finally:
-        r.stop()
+def test_record_rate_over_about_the_last_second_of_drains():
+    # Marked at most every 0.1 s (one comparison a drain in between): the records since
+    # the oldest of the last 11 marks over the time since it, 1.0 .. 1.1 s back.
+    rng = np.random.default_rng(3)
+    rate, t, total, marks = RecordRate(), 0.0, 0, []
+    got = None
+    for _ in range(3000):
+        t += float(rng.uniform(0.0005, 0.004))
+        total += int(rng.integers(0, 9))
+        if t < rate.next_mark:
+            continue
+        assert not marks or t - marks[-1][0] >= 0.1
+        marks.append((t, total))
+        got = rate.mark(t, total)
+        t0, r0 = marks[max(0, len(marks) - 11)]
+        if len(marks) > 11:
+            assert 1.0 <= t - t0 <= 1.1 + 10 * 0.004
+        assert got == ((total - r0) / (t - t0) if t > t0 else 0.0)
+    assert got == pytest.approx(total / t, rel=0.05)
+    assert RecordRate().mark(5.0, 100) == 0.0              # one mark spans no time
+    with pytest.raises(ValueError):
+        RecordRate(marks=1)
 
 
 def test_decimator_says_how_many_rows_complete_the_next_average():
