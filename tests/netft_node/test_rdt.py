@@ -108,6 +108,43 @@ def test_decode_batch_refuses_truncated_input_and_bad_scale():
         rdt.decode_batch(data, 3, np.ones(3))
 
 
+def test_sequences_and_status_are_decode_batchs_as_ints():
+    # One struct call per drain (up to 64 records), numpy for a backlog: the same numbers.
+    rng = np.random.default_rng(6)
+    for n in (0, 1, 2, 14, 64, 65, 333):
+        counts = rng.integers(-2**31, 2**31 - 1, size=(n, 6))
+        seq = rng.integers(0, 2**32, size=n, dtype=np.uint64)
+        status = rng.integers(0, 2**32, size=n, dtype=np.uint64)
+        data = bytearray(rdt.encode_records(seq, seq + 1, status, counts) + b"\xff" * 35)
+        _, st_words, sequence = rdt.decode_batch(data, n, np.ones(6))
+        got_seq, got_status = rdt.sequences_and_status(data, n)
+        assert type(got_seq) is tuple and type(got_status) is tuple
+        assert got_seq == tuple(sequence.tolist()) and got_status == tuple(st_words.tolist())
+    data = rdt.encode_records(np.arange(1, 4), np.arange(1, 4), np.zeros(3), np.ones((3, 6)))
+    for buf, count in ((data[:-1], 3), (b"", 1), (data, -1)):
+        with pytest.raises(RdtProtocolError, match="records asked"):
+            rdt.sequences_and_status(buf, count)
+
+
+def test_a_consecutive_batch_continues_the_stream_anything_else_goes_to_update():
+    t = rdt.SequenceTracker()
+    assert not t.continues((1, 2, 3))              # no baseline yet
+    t.update(np.array([1, 2, 3]))
+    assert t.continues((4,)) and t.continues((5, 6)) and t.continues((7, 8, 9))
+    for batch in ((11,), (10, 12), (10, 11, 11), (10, 12, 11), (9, 10), ()):
+        assert not t.continues(batch), batch
+    assert (t.received, t.lost, t.highest) == (9, 0, 9)
+    t.restart()
+    assert not t.continues((10,))                  # after a restart: the general path
+    t = rdt.SequenceTracker()
+    t.update(np.array([2**32 - 3, 2**32 - 2]))     # joined just before the 32-bit wrap
+    assert not t.continues((2**32 - 1, 0, 1))      # across it: the general path
+    t.update(np.array([2**32 - 1, 0, 1]))
+    assert t.continues((2, 3)) and (t.received, t.lost, t.duplicated) == (7, 0, 0)
+    t.restart()
+    assert not t.continues((4,))                   # after a restart: the general path
+
+
 @pytest.mark.parametrize("size, why", [(0, "short"), (35, "short"), (37, "whole number"),
                                        (1441, "oversized"), (36 * 41, "oversized")])
 def test_datagram_sizes_rejected(size, why):
