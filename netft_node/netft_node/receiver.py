@@ -436,7 +436,7 @@ class NetFTReceiver:
                 # what the listener needs next (e.g. a whole average), at least the interval,
                 # then read without polling (one wake-up per batch, not two). An empty read
                 # after the sleep goes back to blocking in poll.
-                wanted = self._wanted() if n else 0
+                wanted = self._wanted() if n and self._records_wanted is not None else 0
                 if wanted and self.record_rate > 0:
                     expected = wanted
                     rest = self._sleep_before(wanted, check) if self.leads() else None
@@ -466,11 +466,12 @@ class NetFTReceiver:
         records than that stay in the buffer, read but not decoded nor delivered, and are
         delivered with the one that completes them.
         """
-        buf_end = len(self._buf) - (rdt.MAX_DATAGRAM_SIZE + 1)
+        record, most = rdt.RECORD_SIZE, rdt.MAX_DATAGRAM_SIZE
+        buf_end = len(self._buf) - (most + 1)
         view, sock = self._view, self.sock
         off = start = self._held
         datagrams = bad = refused = 0
-        limit = rdt.MAX_DATAGRAM_SIZE + 1
+        limit = most + 1
         last_bad = ""
         while off <= buf_end:
             try:
@@ -484,7 +485,7 @@ class NetFTReceiver:
                 _log.warning("RDT receive failed: %s", err)
                 break
             datagrams += 1
-            if size < rdt.RECORD_SIZE or size > rdt.MAX_DATAGRAM_SIZE or size % rdt.RECORD_SIZE:
+            if size % record or not size or size > most:   # not whole records, or too many
                 bad += 1
                 try:
                     rdt.check_datagram_size(size)
@@ -492,8 +493,8 @@ class NetFTReceiver:
                     last_bad = str(err)
                 continue
             off += size
-        n = off // rdt.RECORD_SIZE
-        read = (off - start) // rdt.RECORD_SIZE
+        n = off // record
+        read = (off - start) // record
         if bad:
             self._log_bad(last_bad, bad)
         if datagrams or refused:
@@ -851,7 +852,12 @@ class Decimator:
             self.rows = counts * scale
             return self.rows
         n = len(counts)
-        np.multiply(counts, scale, out=self._place(n))
+        end = self._start + self._count
+        if end + n <= len(self._rows):      # the usual batch: no call to make room
+            self.rows = dest = self._rows[end:end + n]
+        else:
+            dest = self._place(n)
+        np.multiply(counts, scale, out=dest)
         return self._complete(n)
 
     def _place(self, n: int) -> np.ndarray:
