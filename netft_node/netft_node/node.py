@@ -72,6 +72,7 @@ class NetFTNode(Node):
         self._phase = 0
         self._reset_kalman = False
         self._tare = SoftwareTare()
+        self._offset = self._offset_values = None   # the tare offset, and as floats
         self._stale = True
         self._stale_since = time.monotonic()
         self._ever_fresh = False
@@ -168,15 +169,27 @@ class NetFTNode(Node):
         if not self.context.ok():
             return  # shutting down (SIGINT shuts the context before destroy_node runs)
         try:
-            if batch.status_or & _ERROR_BITS and not self.p.publish_faulty:
-                self._on_batch(batch.decoded())
+            if ((batch.status_or & _ERROR_BITS and not self.p.publish_faulty)
+                    or self._kalman is not None or self._tare.active
+                    or (self._start_tare is not None and not self._start_tare_announced)):
+                self._on_batch(batch.decoded())   # records to drop, filter or tare: arrays
                 return
-            # The usual drain: the counts scaled straight into the decimator's buffer.
+            # The usual drain: the averages summed from the records' ints, no array.
             stamp_ns = (time.time_ns() if self._system_clock
                         else self.get_clock().now().nanoseconds)
             decimator = self._decimator
-            averaged = decimator.push_counts(batch.counts, batch.scale)
-            self._publish(decimator, decimator.rows, averaged, stamp_ns, batch.arrival_ns)
+            averages = decimator.push_counts(batch.ints, batch.scale)
+            if averages:
+                offset = self._tare.offset
+                if offset is not self._offset:
+                    self._offset, self._offset_values = offset, offset.tolist()
+                values = self._offset_values
+                self._publish_rows(self._pub, [[a - o for a, o in zip(row, values, strict=True)]
+                                               for row in averages],
+                                   stamp_ns, decimator.factor)
+                self._published += len(averages)   # written by this thread only
+                if self._trace is not None:
+                    self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
         except _rclpy.RCLError:
             if self.context.ok():
                 raise
@@ -203,40 +216,35 @@ class NetFTNode(Node):
             wrench = wrench[keep]
             if not len(wrench):
                 return
-        stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
-        decimator = self._decimator
-        self._publish(decimator, wrench, decimator.push(wrench), stamp_ns, batch.arrival_ns)
-
-    def _publish(self, decimator: Decimator, wrench: np.ndarray, averaged: np.ndarray,
-                 stamp_ns: int, arrival_ns: int) -> None:
-        """Tare, publish the completed averages and filter: the rows of one batch
-        (``wrench``, (n, 6) in N and N·m) and the averages they completed."""
         self._tare.feed(wrench)
-        if not self._start_tare_announced:
-            start_tare = self._start_tare
-            if start_tare is not None and start_tare.is_set():
-                self._start_tare_announced = True
-                self._publish_bias_offset(self._tare.offset)
+        start_tare = self._start_tare
+        if start_tare is not None and start_tare.is_set() and not self._start_tare_announced:
+            self._start_tare_announced = True
+            self._publish_bias_offset(self._tare.offset)
         offset = self._tare.offset
         # Attribute reads are atomic: the lock only for the read-and-clear of the flag.
-        kalman = self._kalman
+        decimator, kalman = self._decimator, self._kalman
         if self._reset_kalman:
             with self._lock:
                 reset_kalman, self._reset_kalman = self._reset_kalman, False
             if reset_kalman and kalman is not None:
                 kalman.reset()  # here, in the thread that runs the filter
+        stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
+        averaged = decimator.push(wrench)
         if len(averaged):
-            self._publish_rows(self._pub, averaged - offset, stamp_ns, decimator.factor)
+            self._publish_rows(self._pub, (averaged - offset).tolist(), stamp_ns,
+                               decimator.factor)
             self._published += len(averaged)   # written by this thread only
             if self._trace is not None:
-                self._trace.published(arrival_ns, stamp_ns, time.time_ns())
+                self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
         if kalman is not None:
             filtered = kalman.filter(wrench)
             n = decimator.factor
             picks = np.flatnonzero((self._phase + np.arange(1, len(wrench) + 1)) % n == 0)
             self._phase = (self._phase + len(wrench)) % n
             if len(picks):
-                self._publish_rows(self._fpub, filtered[picks] - offset, stamp_ns, n)
+                self._publish_rows(self._fpub, (filtered[picks] - offset).tolist(), stamp_ns,
+                                   n)
                 self._published_filtered += len(picks)
 
     def records_wanted(self) -> int:
@@ -245,11 +253,11 @@ class NetFTNode(Node):
         decimator = self._decimator      # an atomic read: no lock on this path
         return decimator.missing if decimator.factor > 1 else 0
 
-    def _publish_rows(self, pub, rows: np.ndarray, stamp_ns: int, factor: int) -> None:
-        """Publish (m, 6) rows, the newest stamped ``stamp_ns``, the older ones an average
-        (``factor`` records) apart before it."""
+    def _publish_rows(self, pub, values: list[list[float]], stamp_ns: int, factor: int
+                      ) -> None:
+        """Publish m rows of six values, the newest stamped ``stamp_ns``, the older ones an
+        average (``factor`` records) apart before it."""
         pack = self._packer.pack
-        values = rows.tolist()
         if len(values) == 1:       # the usual batch: one average, stamped when it was read
             pub.publish(pack(stamp_ns, values[0]))
             return

@@ -210,17 +210,21 @@ def decode_batch(data: bytes | bytearray | memoryview, count: int, scale: np.nda
 
 # Larger drains (a backlog) go through numpy: a struct format per count is cached, and one
 # for thousands of records would be compiled for a single use.
-_HEADS_MAX = 64
-_HEADS: dict[int, struct.Struct] = {}
+_INTS_MAX = 64
+_INTS: dict[int, struct.Struct] = {}
+#: Ints per record in :func:`record_ints`: rdt_sequence, status, then Fx, Fy, Fz, Tx, Ty, Tz.
+RECORD_INTS = 8
 
 
-def sequences_and_status(data: bytes | bytearray | memoryview, count: int
-                         ) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """The rdt_sequence numbers and status words of the first ``count`` records, as ints.
+def record_ints(data: bytes | bytearray | memoryview, count: int) -> tuple[int, ...]:
+    """The first ``count`` records as one flat tuple of ints, :data:`RECORD_INTS` a record:
+    rdt_sequence, status, then the six counts (ft_sequence is left out).
 
-    The receiver's per-drain bookkeeping (sequence tracking, the status OR) on Python ints:
-    one ``struct`` call for the usual drain of a few tens of records, where numpy would
-    take some ten array operations. The same values as :func:`decode_batch`'s.
+    The receiver's usual drain of a few tens of records in one ``struct`` call: sequence
+    tracking, the status OR and the averages then run on these ints (``values[0::8]`` are
+    the sequence numbers, ``values[1::8]`` the status words, ``values[2 + j::8]`` axis j),
+    where numpy would take some ten array operations. The same values as
+    :func:`decode_batch`'s before scaling.
 
     Raises:
         RdtProtocolError: ``data`` holds fewer than ``count`` records, or ``count`` < 0.
@@ -229,14 +233,16 @@ def sequences_and_status(data: bytes | bytearray | memoryview, count: int
     if not 0 <= count <= have:
         raise RdtProtocolError(
             f"{count} records asked from {len(data)} bytes ({have} whole records)")
-    if count > _HEADS_MAX:
+    if count > _INTS_MAX:
         records = np.frombuffer(data, dtype=RECORD_DTYPE, count=count)
-        return (tuple(records["rdt_sequence"].tolist()), tuple(records["status"].tolist()))
-    heads = _HEADS.get(count)
-    if heads is None:
-        heads = _HEADS[count] = struct.Struct(">" + "I4xI24x" * count)
-    values = heads.unpack_from(data)
-    return values[0::2], values[1::2]
+        flat = np.empty((count, RECORD_INTS), dtype=np.int64)
+        flat[:, 0], flat[:, 1] = records["rdt_sequence"], records["status"]
+        flat[:, 2:] = records["counts"]
+        return tuple(flat.ravel().tolist())
+    ints = _INTS.get(count)
+    if ints is None:
+        ints = _INTS[count] = struct.Struct(">" + "I4xI6i" * count)
+    return ints.unpack_from(data)
 
 
 def encode_records(rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.ndarray,
@@ -373,7 +379,7 @@ class SequenceTracker:
         """Count a batch that continues the stream without a gap and return True; False
         (nothing counted) for any other batch, which then goes to :meth:`update`.
 
-        The receiver's usual drain, on the Python ints of :func:`sequences_and_status`:
+        The receiver's usual drain, on the Python ints of :func:`record_ints`:
         the same test and the same counts as :meth:`update`'s own shortcut.
         """
         last, n = self._last, len(sequences)

@@ -23,7 +23,7 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import reduce
 from typing import NamedTuple, Protocol
@@ -98,32 +98,41 @@ class RawBatch(NamedTuple):
     """Records received together, still in the receiver's buffer: what a listener with an
     ``on_raw_batch`` method gets instead of a :class:`WrenchBatch`.
 
-    The usual drain then costs no array per field: the listener scales the counts straight
-    into where it keeps them (e.g. :meth:`Decimator.push_counts`), and the bookkeeping is
-    on Python ints. ``counts`` is valid only during the call (the buffer is reused).
+    The usual drain then costs no array at all: its records as ints from one ``struct``
+    call (:func:`netft_node.rdt.record_ints`), which :meth:`Decimator.push_counts` sums
+    into averages directly. ``data`` is valid only during the call (the buffer is reused);
+    :meth:`decoded` gives the arrays of the general path.
 
     Attributes:
-        counts: (n, 6) big-endian int32 view of Fx .. Tz [counts] in the receive buffer.
+        data: the receive buffer; the records are its first ``count * RECORD_SIZE`` bytes.
+        count: number of records.
+        ints: ``rdt.record_ints`` of them (rdt_sequence, status, six counts a record).
         scale: (6,) SI units per count (N, N·m).
-        status: the n status words.
-        rdt_sequence: the n sequence numbers.
         t_receive, status_or, arrival_ns: as in :class:`WrenchBatch`.
     """
 
-    counts: np.ndarray
+    data: bytearray
+    count: int
+    ints: tuple[int, ...]
     scale: np.ndarray
-    status: tuple[int, ...]
-    rdt_sequence: tuple[int, ...]
     t_receive: float
     status_or: int
     arrival_ns: int = 0
 
+    @property
+    def rdt_sequence(self) -> tuple[int, ...]:
+        return self.ints[0::rdt.RECORD_INTS]
+
+    @property
+    def status(self) -> tuple[int, ...]:
+        return self.ints[1::rdt.RECORD_INTS]
+
     def decoded(self) -> WrenchBatch:
-        """The same records as a :class:`WrenchBatch` (new arrays: valid after the call),
-        the values of :func:`netft_node.rdt.decode_batch`."""
-        return WrenchBatch(self.counts * self.scale, np.array(self.status, dtype=np.int64),
-                           np.array(self.rdt_sequence, dtype=np.int64), self.t_receive,
-                           self.status_or, self.arrival_ns)
+        """The same records as a :class:`WrenchBatch` (:func:`netft_node.rdt.decode_batch`:
+        new arrays, valid after the call)."""
+        wrench, status, seq = rdt.decode_batch(self.data, self.count, self.scale)
+        return WrenchBatch(wrench, status, seq, self.t_receive, self.status_or,
+                           self.arrival_ns)
 
 
 class ReceiverListener(Protocol):
@@ -219,10 +228,6 @@ class NetFTReceiver:
         self._thread: threading.Thread | None = None
         self._buf = bytearray(max_batch_records * rdt.RECORD_SIZE + rdt.MAX_DATAGRAM_SIZE + 1)
         self._view = memoryview(self._buf)
-        # The counts of every record the buffer can hold, as one view made once: a drain
-        # slices it instead of decoding the buffer anew.
-        self._counts = np.frombuffer(self._buf, dtype=rdt.RECORD_DTYPE,
-                                     count=len(self._buf) // rdt.RECORD_SIZE)["counts"]
         self._on_raw = getattr(listener, "on_raw_batch", None)
         self._records_wanted = getattr(listener, "records_wanted", None)
         self._scale: np.ndarray | None = None
@@ -507,9 +512,10 @@ class NetFTReceiver:
         held_for = self._hold_for
         held_due = self._hold_due_ns if held_for and n >= held_for else 0
         self._held = self._hold_for = 0
-        # One struct call for the sequence numbers and status words, as Python ints: the
-        # usual drain's bookkeeping without an array (see rdt.sequences_and_status).
-        seq, status = rdt.sequences_and_status(self._buf, n)
+        # One struct call for the whole drain, as Python ints: the usual drain's
+        # bookkeeping (and, for a listener that takes them, its averages) without an array.
+        ints = rdt.record_ints(self._buf, n)
+        seq, status = ints[0::rdt.RECORD_INTS], ints[1::rdt.RECORD_INTS]
         if not self._tracker.continues(seq):
             self._tracker.update(np.array(seq, dtype=np.int64))
         worst = reduce(operator.or_, status) if any(status) else 0
@@ -534,7 +540,7 @@ class NetFTReceiver:
                 if n == held_for or late <= self.lateness.seconds:
                     self.lateness.observe(late)
             self.schedule.observe(self._last_sequence, arrival, self.record_rate)
-        batch = RawBatch(self._counts[:n], self._scale, status, seq, t_receive, worst,
+        batch = RawBatch(self._buf, n, ints, self._scale, t_receive, worst,
                          arrival if self.stamp_arrivals else 0)
         if self._on_raw is not None:
             self._on_raw(batch)
@@ -805,31 +811,29 @@ class WakeMargin:
 class Decimator:
     """Average every ``factor`` consecutive rows of (n, 6) batches (factor 1: pass-through).
 
-    The rows wait in one preallocated (capacity, 6) buffer, each batch written after the
-    open average's rows (scaled there straight from the counts by :meth:`push_counts`):
-    an average is one sum over a slice of it, with no copy of the open rows into place.
-    The start moves on by the rows used; the open rows go back to the front only when a
-    batch would not fit behind them. Every average is the sum of its rows in order, then
-    divided by ``factor``: the same floats, to the bit, whatever the batching.
+    The open average is kept as its six running sums (Python floats, its rows added in
+    order), so a batch costs no array: :meth:`push_counts` adds ``counts * scale`` straight
+    from the ints of :func:`netft_node.rdt.record_ints`, :meth:`push` the rows of an array,
+    and the two may follow each other. Either way an average is the sum of its rows in
+    order, divided by ``factor``: to the bit the float64 of ``rows.sum(axis=0) / factor``
+    (numpy sums a (n, 6) array row by row), whatever the batching.
 
     Args:
         factor: rows per average (>= 1).
-        capacity: rows the buffer holds at first (grown for a larger batch).
     """
 
-    def __init__(self, factor: int, capacity: int = 1024) -> None:
+    def __init__(self, factor: int) -> None:
         if factor < 1:
             raise ValueError(f"decimation factor {factor} must be >= 1")
         self.factor = factor
-        self._rows = np.empty((max(capacity, 2 * factor), 6)) if factor > 1 else _NO_ROWS
-        self._start = 0   # the open average's first row in _rows
-        self._count = 0   # rows of the open average: _rows[_start:_start + _count]
-        # The rows the last push added, scaled (a view: valid until the next push).
-        self.rows = _NO_ROWS
+        self._sums = _NO_SUMS   # running sums of the open average, one per axis
+        self._count = 0         # rows in them
+        self._scale: np.ndarray | None = None
+        self._muls: list = []   # the scale's float multiplications, per axis
 
     def clear(self) -> None:
         """Drop a partial average (after stale data: never mix old and new records)."""
-        self._start = self._count = 0
+        self._sums, self._count = _NO_SUMS, 0
 
     @property
     def missing(self) -> int:
@@ -839,59 +843,43 @@ class Decimator:
     def push(self, rows: np.ndarray) -> np.ndarray:
         """Return the (m, 6) averages completed by ``rows`` (n, 6) [any unit]."""
         if self.factor == 1:
-            self.rows = rows
             return rows
-        n = len(rows)
-        self._place(n)[...] = rows
-        return self._complete(n)
+        columns = rows.T.tolist()
+        out = self._add(len(rows), lambda j, a, b: columns[j][a:b])
+        return np.array(out).reshape(-1, 6)
 
-    def push_counts(self, counts: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """Return the (m, 6) averages completed by ``counts * scale`` ((n, 6) counts, (6,)
-        units per count), scaled into the buffer in one call; :attr:`rows` has them."""
+    def push_counts(self, ints: tuple[int, ...], scale: np.ndarray) -> list[list[float]]:
+        """Return the averages completed by records given as ``rdt.record_ints`` (six
+        lists of floats each), their counts times ``scale`` ((6,) units per count)."""
+        if scale is not self._scale:
+            self._scale, self._muls = scale, [float(x).__mul__ for x in scale]
+        muls, step = self._muls, rdt.RECORD_INTS
+        n = len(ints) // step
         if self.factor == 1:
-            self.rows = counts * scale
-            return self.rows
-        n = len(counts)
-        end = self._start + self._count
-        if end + n <= len(self._rows):      # the usual batch: no call to make room
-            self.rows = dest = self._rows[end:end + n]
-        else:
-            dest = self._place(n)
-        np.multiply(counts, scale, out=dest)
-        return self._complete(n)
+            return [[mul(c) for mul, c in zip(muls, ints[k + 2:k + step], strict=True)]
+                    for k in range(0, n * step, step)]
+        return self._add(n, lambda j, a, b: map(muls[j], ints[a * step + 2 + j:b * step:step]))
 
-    def _place(self, n: int) -> np.ndarray:
-        """Where the next ``n`` rows go: right after the open ones (set as :attr:`rows`)."""
-        start, count = self._start, self._count
-        end = start + count
-        if end + n > len(self._rows):
-            if count + n > len(self._rows):
-                grown = np.empty((2 * (count + n), 6))
-                grown[:count] = self._rows[start:end]
-                self._rows = grown
-            else:
-                self._rows[:count] = self._rows[start:end]
-            self._start, end = 0, count
-        self.rows = self._rows[end:end + n]
-        return self.rows
-
-    def _complete(self, n: int) -> np.ndarray:
-        f, start = self.factor, self._start
-        total = self._count + n
-        if total < f:
-            self._count = total
-            return _NO_ROWS
-        m = total // f
-        used = m * f
-        if m == 1:
-            out = np.add.reduce(self._rows[start:start + f], axis=0, keepdims=True)
-        else:
-            out = np.add.reduce(self._rows[start:start + used].reshape(m, f, 6), axis=1)
-        out /= f
-        self._start, self._count = start + used, total - used
+    def _add(self, n: int, column: Callable[[int, int, int], Iterable[float]]
+             ) -> list[list[float]]:
+        # column(j, a, b): axis j of rows a .. b - 1, in order.
+        f, have, sums = self.factor, self._count, self._sums
+        out = []
+        a = 0
+        while a < n:
+            b = min(n, a + f - have)
+            sums = [reduce(operator.add, column(j, a, b), sums[j]) for j in range(6)]
+            have += b - a
+            a = b
+            if have == f:
+                out.append([x / f for x in sums])
+                sums, have = _NO_SUMS, 0
+        self._sums, self._count = sums, have
         return out
 
 
+# -0.0 + x is x for every float x (also -0.0): the first row's values, as numpy's sum starts.
+_NO_SUMS = [-0.0] * 6
 _NO_ROWS = np.empty((0, 6))
 _NO_ROWS.flags.writeable = False
 
@@ -907,6 +895,11 @@ class SoftwareTare:
         self._count = 0
         self._done = threading.Event()
         self._done.set()
+
+    @property
+    def active(self) -> bool:
+        """A tare is being taken (rows offered to :meth:`feed` are used); a lock-free read."""
+        return bool(self._want)
 
     def request(self, samples: int) -> threading.Event:
         """Start averaging the next ``samples`` rows; the event is set when the tare is taken.

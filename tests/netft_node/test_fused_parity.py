@@ -92,8 +92,9 @@ class NewPath:
     """What netft_node.node does with the receiver's batches: on_raw_batch's two routes."""
 
     def __init__(self, factor: int, offset: np.ndarray, publish_faulty: bool) -> None:
-        self.decimator = Decimator(factor, capacity=64)    # small: compaction and growth
+        self.decimator = Decimator(factor)
         self.offset, self.publish_faulty = offset, publish_faulty
+        self.values = offset.tolist()
         self.dropped_faulty = 0
         self.out: list[np.ndarray] = []
         self.raw_batches = 0
@@ -106,7 +107,10 @@ class NewPath:
         if batch.status_or & _ERROR_BITS and not self.publish_faulty:
             self.on_batch(batch.decoded())
             return
-        self._emit(self.decimator.push_counts(batch.counts, batch.scale))
+        averages = self.decimator.push_counts(batch.ints, batch.scale)
+        if averages:
+            self.out.append(np.array([[a - o for a, o in zip(row, self.values, strict=True)]
+                                      for row in averages]))
 
     def on_batch(self, batch: WrenchBatch) -> None:
         wrench = batch.wrench
@@ -116,9 +120,7 @@ class NewPath:
             wrench = wrench[keep]
             if not len(wrench):
                 return
-        self._emit(self.decimator.push(wrench))
-
-    def _emit(self, averaged: np.ndarray) -> None:
+        averaged = self.decimator.push(wrench)
         if len(averaged):
             self.out.append(averaged - self.offset)
 

@@ -108,7 +108,7 @@ def test_decode_batch_refuses_truncated_input_and_bad_scale():
         rdt.decode_batch(data, 3, np.ones(3))
 
 
-def test_sequences_and_status_are_decode_batchs_as_ints():
+def test_record_ints_are_decode_batchs_values_as_ints():
     # One struct call per drain (up to 64 records), numpy for a backlog: the same numbers.
     rng = np.random.default_rng(6)
     for n in (0, 1, 2, 14, 64, 65, 333):
@@ -117,13 +117,15 @@ def test_sequences_and_status_are_decode_batchs_as_ints():
         status = rng.integers(0, 2**32, size=n, dtype=np.uint64)
         data = bytearray(rdt.encode_records(seq, seq + 1, status, counts) + b"\xff" * 35)
         _, st_words, sequence = rdt.decode_batch(data, n, np.ones(6))
-        got_seq, got_status = rdt.sequences_and_status(data, n)
-        assert type(got_seq) is tuple and type(got_status) is tuple
-        assert got_seq == tuple(sequence.tolist()) and got_status == tuple(st_words.tolist())
+        ints = rdt.record_ints(data, n)
+        assert type(ints) is tuple and len(ints) == n * rdt.RECORD_INTS
+        assert ints[0::8] == tuple(sequence.tolist()) and ints[1::8] == tuple(st_words.tolist())
+        for j in range(6):
+            assert ints[2 + j::8] == tuple(counts[:, j].tolist())
     data = rdt.encode_records(np.arange(1, 4), np.arange(1, 4), np.zeros(3), np.ones((3, 6)))
     for buf, count in ((data[:-1], 3), (b"", 1), (data, -1)):
         with pytest.raises(RdtProtocolError, match="records asked"):
-            rdt.sequences_and_status(buf, count)
+            rdt.record_ints(buf, count)
 
 
 def test_a_consecutive_batch_continues_the_stream_anything_else_goes_to_update():
