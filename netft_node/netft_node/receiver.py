@@ -3,9 +3,12 @@
 :class:`NetFTReceiver` owns a connected, non-blocking UDP socket with a large receive
 buffer. Its thread obtains the calibration (retrying with back-off), requests an endless
 stream, and then drains every datagram waiting in the socket into one preallocated buffer
-(a ``recvmmsg``-style loop of ``recv_into``), decodes all records at once with numpy and
-hands the batch, already in N and N·m, to a :class:`ReceiverListener`. No Python object per
-record exists on this path. When no record arrives for ``receive_timeout`` (steady clock)
+(a ``recvmmsg``-style loop of ``recv_into``), reads all records' fields as ints in one
+``struct`` call (sequence tracking and the status OR on them) and hands the batch to a
+:class:`ReceiverListener`: as a :class:`RawBatch` to one with ``on_raw_batch`` (the node:
+its averages summed straight from the ints by :meth:`Decimator.push_counts`, no array on
+the usual drain), else decoded with numpy in N and N·m (:class:`WrenchBatch`). When no
+record arrives for ``receive_timeout`` (steady clock)
 the data is stale: the listener is told and the stream is requested again with a doubling
 back-off until records flow again.
 """
