@@ -118,7 +118,10 @@ class _Run:
         self.ended: LoopEnded | None = None
         self.wake = threading.Event()
         self.stream_error = False
-        self.flight: list[tuple[MoveCall, np.ndarray, np.ndarray]] = []  # (call, target, joints)
+        # (call, target, joints): appended by a send, otherwise replaced, never edited in
+        # place (the release watch keeps its view per list and length: _release_view).
+        self.flight: list[tuple[MoveCall, np.ndarray, np.ndarray]] = []
+        self.release_view: tuple | None = None
         self.release_holds = 0      # holds sent because the operator let go
         self.overtaken: list[MoveCall] = []  # released, not yet accepted by the bridge
         self.busy_drops = 0         # increments the controller dropped as busy (reply 4)

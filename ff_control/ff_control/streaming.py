@@ -106,7 +106,7 @@ class StreamingMoves:
         (:meth:`_release_on_sample`).
         """
         self._hold_overtaken(run)
-        if not _pending(run):
+        if _release_view(run) is None:
             return
         observed = obs if obs is not None else self._observation(run)  # not cheap: no lock
         self._release(run, lambda moving, planned: run.loop.let_go(observed, moving, planned))
@@ -120,13 +120,25 @@ class StreamingMoves:
         increment the goal thread sends after this hold is caught by its own watch, which
         holds again. Orientation goals (reduced moments, joints) stay with the goal thread.
         Plain floats (:meth:`~ff_control.loop.ForceFeedbackLoop.force_let_go`): it runs on
-        every sample of a goal.
+        every sample of a goal. The increments it judges are kept per flight change
+        (:func:`_release_view`), and the verdict is asked without the lock first: only a
+        "let go", a send holding the lock or a change of the increments meanwhile takes
+        it, and :meth:`_release` then judges again under it, on the increments in flight
+        at that moment (as it did on every sample before).
         """
-        if run.loop.mode != MODE_POSITION or run.ended is not None or not _pending(run):
+        if run.loop.mode != MODE_POSITION or run.ended is not None:
+            return
+        view = _release_view(run)
+        if view is None:
             return
         force = wrench_in_base[:3].tolist()
-        self._release(run, lambda moving, planned: run.loop.force_let_go(force, moving,
-                                                                         planned))
+        let_go = run.loop.force_let_go
+        # No hold, and nothing changed meanwhile: no send held the lock (it would have
+        # made this sample wait, then judge with its increment) and the view is the same.
+        if (not _RELEASE_LOCK.locked() and not let_go(force, view[0], view[1])
+                and not _RELEASE_LOCK.locked() and _release_view(run) is view):
+            return
+        self._release(run, lambda moving, planned: let_go(force, moving, planned))
 
     def _release(self, run: _Run, let_go) -> None:
         """Hold once if the increments still in flight move against a let-go (one thread at a
@@ -139,8 +151,7 @@ class StreamingMoves:
             pending = _pending(run)
             if not pending:
                 return
-            moving = [sum(axis) for axis in zip(*(f[0].target_planned for f in pending),
-                                                 strict=True)]
+            moving = _moving(pending)
             # The newest increment's error: the push the queued motion was last sized for.
             if not let_go(moving, pending[-1][0].error_planned):
                 return
@@ -388,3 +399,34 @@ def _move_event(run: _Run, call: MoveCall) -> None:
 def _pending(run: _Run) -> list:
     """The increments in flight that a release hold would drop (not ended, not released)."""
     return [f for f in list(run.flight) if not f[0].event.is_set() and not f[0].released]
+
+
+def _moving(pending: list) -> list[float]:
+    """The sum of the pending increments' targets (6 floats), in flight order."""
+    return [sum(axis) for axis in zip(*(f[0].target_planned for f in pending), strict=True)]
+
+
+def _release_view(run: _Run) -> tuple[list[float], list[float] | None] | None:
+    """What the release watch judges: (the sum of the pending increments' targets, the
+    error the newest of them was computed from), or None when none is pending
+    (:func:`_pending`); any thread.
+
+    The sample thread asks on every sample (500 Hz) and the answer changes only when an
+    increment is sent, ends or is released: it is kept in ``run.release_view`` with what
+    it was computed from (the flight list, its length, the pending calls) and computed
+    again when a send appended to the list, the goal thread replaced it (it is never
+    edited in place otherwise) or one of those calls has ended or been released since.
+    """
+    flight = run.flight
+    kept = run.release_view
+    if kept is not None and kept[0] is flight and kept[1] == len(flight):
+        for call in kept[2]:
+            if call.event.is_set() or call.released:
+                break
+        else:
+            return kept[3]
+    items = list(flight)
+    pending = [f for f in items if not f[0].event.is_set() and not f[0].released]
+    view = (_moving(pending), pending[-1][0].error_planned) if pending else None
+    run.release_view = (flight, len(items), tuple(f[0] for f in pending), view)
+    return view
