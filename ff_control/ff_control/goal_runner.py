@@ -216,8 +216,9 @@ class GoalRunner(StreamingMoves, WaitingMoves):
             # Before the checks: the goal thread's wake-up overlaps them (it needs the GIL
             # they hold anyway). A hold they send drops what it computes (release_holds).
             run.wake.set()
+        values = wrench_in_base.tolist()    # plain floats: both checks run on every sample
         try:
-            run.loop.check_wrench(wrench_in_base[:3], wrench_in_base[3:])
+            run.loop.check_sample(values)
         except LoopEnded as ended:
             # Under the send locks (streamed increments, contact steps): a step either went
             # out before this end (in flight: this hold and _finish's stop it) or sees the
@@ -226,7 +227,7 @@ class GoalRunner(StreamingMoves, WaitingMoves):
                 run.end(ended)
             self.mover.hold("wrench limit")
             return
-        self._release_on_sample(run, wrench_in_base)
+        self._release_on_sample(run, values)
         self._touch_on_sample(run, wrench_in_base)
 
     def _sample_wakes(self, run: _Run) -> bool:

@@ -41,6 +41,9 @@ KIND_FLANGE_RELATIVE = 8
 WIRE_LENGTH = 1e-5        # [m]
 WIRE_ANGLE = math.radians(0.01)  # [rad]
 STANDARD_GRAVITY = 9.80665  # [m/s^2] the tool's mass from its weight (tool_weight)
+#: Relative margin below a wrench limit inside which check_sample leaves the verdict to
+#: check_wrench (numpy's dot): the float sums differ from it by a few ulp at most.
+LIMIT_MARGIN = 1e-9
 
 
 class Reason(IntEnum):
@@ -287,6 +290,21 @@ class ForceFeedbackLoop:
         if moment > s.moment_limit:
             raise LoopEnded(Reason.MOMENT_LIMIT, f"|M| = {moment:.2f} N·m beyond the moment "
                                                  f"limit {s.moment_limit:.2f} N·m")
+
+    def check_sample(self, wrench_in_base: list[float]) -> None:
+        """:meth:`check_wrench` of one sample (6 plain floats: F* [N], M [N·m]; it runs on
+        every sample): the same verdict and message. The magnitudes in floats differ from
+        numpy's dot by a few ulp at most, so one within ``LIMIT_MARGIN`` of its limit (or
+        not a number) is judged by :meth:`check_wrench` itself.
+        """
+        fx, fy, fz, mx, my, mz = wrench_in_base
+        s = self.settings
+        if (math.sqrt(fx * fx + fy * fy + fz * fz) < s.force_limit * (1.0 - LIMIT_MARGIN)
+                and math.sqrt(mx * mx + my * my + mz * mz)
+                < s.moment_limit * (1.0 - LIMIT_MARGIN)):
+            return
+        values = np.array(wrench_in_base, dtype=float)
+        self.check_wrench(values[:3], values[3:])
 
     def check(self, obs: Observation) -> None:
         """Raise LoopEnded for a stale sensor, a lost controller, the limits or the duration."""

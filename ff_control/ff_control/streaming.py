@@ -111,7 +111,7 @@ class StreamingMoves:
         observed = obs if obs is not None else self._observation(run)  # not cheap: no lock
         self._release(run, lambda moving, planned: run.loop.let_go(observed, moving, planned))
 
-    def _release_on_sample(self, run: _Run, wrench_in_base: np.ndarray) -> None:
+    def _release_on_sample(self, run: _Run, wrench_in_base) -> None:
         """The sample thread's release watch (position goals): this sample says "let go".
 
         Called with each compensated sample as it arrives, so the hold goes out before the
@@ -131,7 +131,7 @@ class StreamingMoves:
         view = _release_view(run)
         if view is None:
             return
-        force = wrench_in_base[:3].tolist()
+        force = list(wrench_in_base[:3])    # the sample's F* [N] (a list or an array)
         let_go = run.loop.force_let_go
         # No hold, and nothing changed meanwhile: no send held the lock (it would have
         # made this sample wait, then judge with its increment) and the view is the same.

@@ -304,3 +304,37 @@ def test_the_admittance_law_acts_on_the_newest_sample_not_on_a_filling_window(ki
     np.testing.assert_allclose(inc.target[:3], [expected, 0, 0], atol=WIRE_LENGTH / 2)
     pi = ForceFeedbackLoop(kin, settings, MODE_POSITION)
     assert pi.step(obs(force=(2.0, 0, 0), newest_force=(20.0, 0, 0))).target[0] < 0.0004
+
+
+def _verdict(check, *args):
+    try:
+        check(*args)
+    except LoopEnded as ended:
+        return ended.reason, ended.message
+    return None
+
+
+def test_the_sample_check_in_floats_gives_check_wrenchs_verdict_and_message(kin):
+    """check_sample (every sample, plain floats) against check_wrench (numpy's dot): the
+    same end and message for wrenches far from, near and exactly at the limits, NaN and
+    infinity included (seeded)."""
+    rng = np.random.default_rng(16)
+    settings = LoopSettings(force_limit=150.0, moment_limit=20.0)
+    loop = ForceFeedbackLoop(kin, settings, MODE_POSITION)
+    cases = []
+    for _ in range(4000):
+        force, moment = rng.normal(size=3), rng.normal(size=3)
+        # Far off, or within a few ulp of the limit (where the two sums can disagree).
+        near = 1.0 + rng.integers(-4, 5, size=2) * 2.2e-16
+        scale_f = 150.0 * rng.choice([0.5, near[0], 1.0 - 1e-12, 1.0 + 1e-12, 1.5])
+        scale_m = 20.0 * rng.choice([0.5, near[1], 1.0 - 1e-12, 1.0 + 1e-12, 1.5])
+        cases.append(np.concatenate([force / np.linalg.norm(force) * scale_f,
+                                     moment / np.linalg.norm(moment) * scale_m]))
+    cases += [np.array([150.0, 0, 0, 0, 0, 0]), np.array([0, 0, 0, 0, 20.0, 0]),
+              np.array([math.nan, 0, 0, 0, 0, 0]), np.array([0, 0, 0, math.inf, 0, 0])]
+    ends = 0
+    for w in cases:
+        expected = _verdict(loop.check_wrench, w[:3], w[3:])
+        assert _verdict(loop.check_sample, w.tolist()) == expected, w.tolist()
+        ends += expected is not None
+    assert 1000 < ends < len(cases)     # both verdicts, both limits

@@ -39,7 +39,7 @@ def reference_on_sample(self, run, wrench_in_base) -> None:
     sum computed again on every sample, under the lock."""
     if run.loop.mode != MODE_POSITION or run.ended is not None or not _pending(run):
         return
-    force = wrench_in_base[:3].tolist()
+    force = [float(v) for v in wrench_in_base[:3]]     # on_sample hands a list in now
     reference_release(self, run, lambda moving, planned: run.loop.force_let_go(
         force, moving, planned))
 
