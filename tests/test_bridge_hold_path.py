@@ -11,7 +11,11 @@ talks to the bridge over real DDS from another context:
   move is then never sent (its goal ends "held"); the next move is sent and completes;
 - a goal cancelled while its check runs is never sent (nothing after a goal ended);
 - two goals checked at once: the second one, whose check began before the first was sent,
-  is checked again behind it (the queue's target), never against the stale pose.
+  is checked again behind it (the queue's target), never against the stale pose;
+- the hold is served with no executor spinning (its own wait set and thread), and a hold
+  whose D71 reply has not come yet keeps no later hold from the wire;
+- a cancelled move is held as soon as its cancel is accepted, before rclpy marks the goal
+  CANCELING (the bridge's own flag).
 
 The first runs as the bridge's main() runs the nodes (the Move server's requests taken one
 at a time on a thread of its own, where a cancel is taken after the check it arrived in:
@@ -103,7 +107,8 @@ def bridge(request, processes, rclpy_context, tmp_path: Path, monkeypatch):
         assert probe.move.wait_for_server(timeout_sec=60.0)
         assert probe.hold.wait_for_service(timeout_sec=60.0)
         assert probe.spin_until(lambda: probe.connected() and probe.joints is not None, 60.0)
-        yield {"probe": probe, "check": gated, "wire_log": wire_log, "node": node}
+        yield {"probe": probe, "check": gated, "wire_log": wire_log, "node": node,
+               "executor": executor}
     finally:
         gated.gate.set()
         probe.close()
@@ -274,3 +279,73 @@ def test_a_hold_after_the_goal_response_keeps_that_move_off_the_wire(bridge):
     assert motions_rx(wire, t0) == [], "a move was sent after a hold that followed its response"
     assert not res.success and "held (Com 9) during its target check" in res.message, \
         res.message
+
+
+def test_the_hold_is_served_off_the_executor_and_a_reply_not_yet_in_keeps_no_hold_waiting(
+        bridge, monkeypatch):
+    # The node's executor stops: /kawasaki/hold is still served (bridge-hold's wait set).
+    # The first hold's D71 reply is held back in the bridge: its answer waits for it (on a
+    # hold-reply thread), and a second hold goes to the wire and is answered meanwhile.
+    from kawasaki_bridge import node as bridge_node
+
+    probe, wire, node = bridge["probe"], bridge["wire_log"], bridge["node"]
+    assert bridge["executor"].shutdown(timeout_sec=10.0)
+    monkeypatch.setattr(bridge_node, "SERVICE_REPLY_TIMEOUT", BLOCK_LIMIT)
+    client = node.client
+    real_reply, deferred = client._on_reply, []
+
+    def defer_the_first_hold_reply(reply) -> None:
+        handle = client._pending.get(reply.id)
+        if not deferred and handle is not None and handle.packet.COM == HOLD_COM:
+            deferred.append(reply)
+            return
+        real_reply(reply)
+
+    monkeypatch.setattr(client, "_on_reply", defer_the_first_hold_reply)
+    t0 = time.monotonic()
+    first = probe.hold.call_async(Trigger.Request())
+    assert probe.spin_until(lambda: deferred and holds_rx(wire, t0), 10.0), \
+        "no hold on the wire with the node's executor stopped"
+    second = probe.hold.call_async(Trigger.Request())
+    answered = probe.spin_until(second.done, 10.0)
+    first_pending = not first.done()
+    real_reply(deferred[0])                  # the first hold's reply, late
+    assert answered and first_pending, "the second hold waited for the first one's reply"
+    assert second.result().success, second.result().message
+    assert probe.wait_future(first, 10.0).success
+    assert len(holds_rx(wire, t0)) == 2
+
+
+def test_a_cancelled_move_is_held_before_rclpy_marks_its_goal_canceling(bridge):
+    # rclpy marks a goal CANCELING only once the cancel callback has returned; here that
+    # callback is kept from returning: the goal's thread, woken by it, holds all the same.
+    probe, wire, node = bridge["probe"], bridge["wire_log"], bridge["node"]
+    server = node._move_server
+    real = server._cancel_callback
+    gate, entered = threading.Event(), threading.Event()
+
+    def gated(goal_handle):
+        response = real(goal_handle)
+        entered.set()
+        gate.wait(BLOCK_LIMIT)
+        return response
+
+    server._cancel_callback = gated
+    try:
+        t0 = time.monotonic()
+        far = np.radians([150.0, 20.0, -70.0, 0.0, -90.0, 0.0])      # seconds at 10 %
+        goal = start_goal(probe, G.KIND_JOINTS_ABSOLUTE, far)
+        handle = goal.accepted()
+        assert probe.spin_until(lambda: motions_rx(wire, t0), 10.0)
+        cancel = handle.cancel_goal_async()
+        assert probe.spin_until(entered.is_set, 10.0)
+        held = probe.spin_until(lambda: holds_rx(wire, t0), 10.0)
+        gate.set()
+        assert held, "the cancelled move waited for rclpy's CANCELING state to be held"
+        probe.wait_future(cancel, 10.0)
+        res = goal.response()
+    finally:
+        gate.set()
+        server._cancel_callback = real
+    assert not res.result.success and "cancelled (hold sent)" in res.result.message, \
+        (res.status, res.result.message)

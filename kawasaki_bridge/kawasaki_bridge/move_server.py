@@ -155,7 +155,12 @@ class OwnThreadsActionServer(ActionServer):
 
 class EntityLoop:
     """Wait on a few entities of a node (in the :class:`Apart` group) alone, and run their
-    callbacks on the calling thread: subscriptions and waitables (an action server).
+    callbacks on the calling thread: subscriptions, waitables (an action server) and
+    services.
+
+    A service's callback here is ``take(request, header)``: it answers when it can, from any
+    thread, with ``service.send_response(response, header)`` (the header also carries the
+    request's DDS source and reception stamps), so the loop never waits for an answer.
 
     Args:
         context: their rclpy context.
@@ -165,6 +170,8 @@ class EntityLoop:
         self.context = context
         self.waitables: list = []
         self.subscriptions: list = []
+        #: (service, take(request, header)) pairs
+        self.services: list[tuple[object, Callable[[object, object], None]]] = []
         self._wake = GuardCondition(None, None, context=context)
         self._stopping = False
         self.handled = 0        # callbacks run
@@ -189,10 +196,12 @@ class EntityLoop:
         with contextlib.ExitStack() as stack:
             stack.enter_context(self.context.handle)
             stack.enter_context(self._wake.handle)
-            subs, guards = len(self.subscriptions), 1
-            timers = clients = services = events = 0
+            subs, guards, services = len(self.subscriptions), 1, len(self.services)
+            timers = clients = events = 0
             for sub in self.subscriptions:
                 stack.enter_context(sub.handle)
+            for srv, _take in self.services:
+                stack.enter_context(srv.handle)
             for waitable in self.waitables:
                 stack.enter_context(waitable)
                 n = waitable.get_num_entities()
@@ -208,11 +217,20 @@ class EntityLoop:
             wait_set.add_guard_condition(self._wake.handle)
             for sub in self.subscriptions:
                 wait_set.add_subscription(sub.handle)
+            for srv, _take in self.services:
+                wait_set.add_service(srv.handle)
             for waitable in self.waitables:
                 waitable.add_to_wait_set(wait_set)
             wait_set.wait(int(timeout * 1e9))
             if self._stopping:
                 return 0
+            if self.services:
+                ready = wait_set.get_ready_entities("service")
+                for srv, take in self.services:
+                    if srv.handle.pointer in ready:
+                        taken = srv.handle.service_take_request(srv.srv_type.Request)
+                        if taken is not None and taken[1] is not None:
+                            work.append(functools.partial(take, *taken))
             ready = wait_set.get_ready_entities("subscription")
             for sub in self.subscriptions:
                 if sub.handle.pointer in ready:

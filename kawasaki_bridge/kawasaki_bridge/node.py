@@ -16,6 +16,9 @@ stream (500 Hz in the controller-side loop) are taken on a thread of their own
 (``bridge-loop``, :meth:`BridgeNode.start_loop`), off the node's MultiThreadedExecutor,
 whose wake-up and wait-set rebuild over every entity used to hold each goal request and
 could not keep up with the stream; the goals are followed on threads of their own.
+``/kawasaki/hold`` has a wait set and a thread of its own (``bridge-hold``): its Com 9 goes
+out as the request is taken, never behind a goal's target check, and its answer, which waits
+for the D71's reply, is sent from another thread.
 """
 
 from __future__ import annotations
@@ -160,9 +163,6 @@ class BridgeNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         serve = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
-        # The hold has a group of its own (reentrant: a second hold never waits for the
-        # first one's reply), apart from the goals' callbacks.
-        holds = ReentrantCallbackGroup()
         # /kawasaki/move (its goals execute on these threads) and the Com 4 stream: in the
         # Apart group, served by the loop's thread (start_loop), not by the executor.
         self.goal_threads = GoalThreads("move-goal")
@@ -176,12 +176,29 @@ class BridgeNode(Node):
                                           self._on_controller_wrench, 10,
                                           callback_group=own or serve)
         self._loop: EntityLoop | None = None
+        self._hold_loop: EntityLoop | None = None
+        # The hold's answer waits up to SERVICE_REPLY_TIMEOUT for the D71's reply: on these
+        # threads, never on the thread that takes the holds.
+        self.hold_replies = GoalThreads("hold-reply")
         if apart:
             self._loop = EntityLoop(self.context)
             self._loop.waitables.append(self._move_server)
             self._loop.subscriptions.append(stream)
+            # /kawasaki/hold: a wait set of its own on a thread of its own (bridge-hold),
+            # neither behind the executor's wake-up and wait-set rebuild over every entity
+            # (the late holds of issue 16's release, 7.8-20 ms) nor behind a goal's target
+            # check on bridge-loop (a hold overtakes a check).
+            self._hold_service = self.create_service(Trigger, "/kawasaki/hold", self._on_hold,
+                                                     callback_group=own)
+            self._hold_loop = EntityLoop(self.context)
+            self._hold_loop.services.append((self._hold_service, self._take_hold))
+        else:
+            # On the executor, in a group of its own (reentrant: a second hold never waits
+            # for the first one's reply), apart from the goals' callbacks.
+            self._hold_service = self.create_service(Trigger, "/kawasaki/hold", self._on_hold,
+                                                     callback_group=ReentrantCallbackGroup())
         self._loop_thread: threading.Thread | None = None
-        self.create_service(Trigger, "/kawasaki/hold", self._on_hold, callback_group=holds)
+        self._hold_thread: threading.Thread | None = None
         self.create_service(ControllerLoop, "/kawasaki/controller_loop",
                             self._on_controller_loop, callback_group=serve)
         status_period = 1.0 / min(cfg["state_publish_rate"], 50.0)
@@ -323,25 +340,35 @@ class BridgeNode(Node):
     # --- Move action --------------------------------------------------------------------
     def start_loop(self, on_error: Callable[[Exception], None] | None = None) -> None:
         """Serve ``/kawasaki/move`` and ``/kawasaki/controller_wrench`` on a thread of their
-        own (``bridge-loop``), off the node's executor: a goal request is taken when it
-        arrives, not after a wake-up and a wait set rebuilt over every entity of the node
-        (issue 16, the action hop), and the 500 Hz wrench stream is never behind the
+        own (``bridge-loop``), and ``/kawasaki/hold`` on another (``bridge-hold``), off the
+        node's executor: a goal request or a hold is taken when it arrives, not after a
+        wake-up and a wait set rebuilt over every entity of the node (issue 16, the action
+        hop and the release hold), and the 500 Hz wrench stream is never behind the
         executor's services. Goal requests (with their target checks), cancel requests and
-        wrenches are taken one at a time there; a callback that raises ends the thread with
-        ``on_error(err)``. Nothing when the node was made with ``apart=False``.
+        wrenches are taken one at a time on bridge-loop; a hold is never behind them. A
+        callback that raises ends its thread with ``on_error(err)``. Nothing when the node
+        was made with ``apart=False``.
         """
         if self._loop is None or self._loop_thread is not None:
             return
+        self._hold_thread = threading.Thread(target=self._hold_loop.run,
+                                             args=(SIGNAL_POLL, on_error),
+                                             name="bridge-hold", daemon=True)
+        self._hold_thread.start()
         self._loop_thread = threading.Thread(target=self._loop.run,
                                              args=(SIGNAL_POLL, on_error),
                                              name="bridge-loop", daemon=True)
         self._loop_thread.start()
 
     def _stop_loop(self) -> None:
-        if self._loop_thread is not None:
-            self._loop.stop()
-            self._loop_thread.join(2.0)
-            self._loop_thread = None
+        # One join budget for both threads (main()'s clean-up counts "the loop 2").
+        deadline = time.monotonic() + 2.0
+        for loop, thread in ((self._loop, self._loop_thread),
+                             (self._hold_loop, self._hold_thread)):
+            if thread is not None:
+                loop.stop()
+                thread.join(max(0.0, deadline - time.monotonic()))
+        self._loop_thread = self._hold_thread = None
 
     def _on_goal(self, goal_request) -> GoalResponse:
         if self._trace is not None:
@@ -420,7 +447,11 @@ class BridgeNode(Node):
         self.client.stop()
         with self._running_cv:
             ended = self._running_cv.wait_for(lambda: self._running == 0, timeout)
+        # One budget for the goal and hold-reply threads: the client's stop failed every
+        # pending command, so each ends at once.
+        deadline = time.monotonic() + 1.0
         ended = self.goal_threads.close(timeout=1.0) and ended
+        self.hold_replies.close(timeout=max(0.0, deadline - time.monotonic()))
         self._stop_loop()       # the results went out (from the goal threads)
         return ended
 
@@ -552,8 +583,7 @@ class BridgeNode(Node):
                     goal_handle.publish_feedback(fb)
         finally:
             with self._goals_lock:
-                self._goals.pop(key, None)
-                self._cancelled.discard(key)
+                self._goals.pop(key, None)      # (_finish, on every path, drops _cancelled)
             with self._send_lock:
                 if entry in self._flight:
                     self._flight.remove(entry)
@@ -601,7 +631,12 @@ class BridgeNode(Node):
         with self._goals_lock:
             return _goal_key(goal_handle) in self._cancelled
 
-    def _hold(self, why: str) -> CommandHandle | None:
+    def _hold(self, why: str, taken_ns: int = 0, header=None) -> CommandHandle | None:
+        """Send a hold (Com 9) now; its handle, or None when it could not be sent.
+
+        ``taken_ns`` [monotonic ns] and ``header`` (the service request's, with its DDS
+        stamps) only go into the log line: bench_release splits a hold's way there.
+        """
         # Under the send lock: a move is sent either before the hold (dropped by it, its
         # goal ends "held") or not at all (its check finds the hold count changed).
         with self._send_lock:
@@ -616,12 +651,34 @@ class BridgeNode(Node):
                 wakes = list(self._goals.values())
         for wake in wakes:
             wake.set()
-        self.get_logger().info(f"hold sent: {why}")
+        self.get_logger().info(f"hold sent: {why}{_hold_times(handle, taken_ns, header)}")
         return handle
 
     # --- services and the controller-side loop ------------------------------------------
+    def _take_hold(self, request, header) -> None:
+        """/kawasaki/hold on bridge-hold: the Com 9 goes out now; the answer, which waits
+        for the D71's reply, is sent from a hold-reply thread (this one takes the next hold
+        meanwhile)."""
+        taken_ns = time.monotonic_ns()
+        handle = self._hold("/kawasaki/hold", taken_ns=taken_ns, header=header)
+        if handle is None:
+            self._hold_service_answer(None, header)
+            return
+        self.hold_replies.submit(lambda: self._hold_service_answer(handle, header))
+
+    def _hold_service_answer(self, handle: CommandHandle | None, header) -> None:
+        response = self._hold_response(handle, Trigger.Response())
+        try:
+            self._hold_service.send_response(response, header)
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise   # shutting down otherwise: the client is gone with the context
+
     def _on_hold(self, request, response):
-        handle = self._hold("/kawasaki/hold")
+        # /kawasaki/hold on the node's executor (apart=False): it waits for the reply.
+        return self._hold_response(self._hold("/kawasaki/hold"), response)
+
+    def _hold_response(self, handle: CommandHandle | None, response):
         if handle is None:
             response.success = False
             response.message = f"not connected: {self.client.state().message}"
@@ -685,8 +742,23 @@ class BridgeNode(Node):
         self._stop_loop()
         if self._loop is not None:
             self._loop.destroy()
+        if self._hold_loop is not None:
+            self._hold_loop.destroy()
         self._move_server.destroy()
         super().destroy_node()
+
+
+def _hold_times(handle: CommandHandle, taken_ns: int, header) -> str:
+    """The log line's times of a hold of /kawasaki/hold: the request's DDS source and
+    reception stamps [system clock ns], when it was taken and when its Com 9 went into the
+    socket [monotonic ns; 0: queued for the I/O thread]."""
+    if not taken_ns:
+        return ""
+    source = received = 0
+    if isinstance(header, _rclpy.rmw_service_info_t):
+        source, received = header.source_timestamp, header.received_timestamp
+    return (f" (source {source} received {received} system ns; taken {taken_ns} "
+            f"written {handle.written_ns} monotonic ns)")
 
 
 def _goal_key(goal_handle) -> bytes:

@@ -198,3 +198,37 @@ def test_the_let_go_record_out_of_the_emulator_and_netft_nodes_publish_split_the
     assert math.isnan(plain["emit_ms"]) and math.isnan(plain["dds_ms"])
     assert plain["release_mm"] == row["release_mm"]
     assert release.stream_figures(bursts[:1]) == {}
+
+
+def test_the_hold_s_way_through_the_bridge_is_split_by_its_log_line():
+    # The bridge's own line (kawasaki_bridge.node._hold_times), read back by the bench.
+    from kawasaki_bridge.client import CommandHandle
+    from kawasaki_bridge.node import _hold_times
+    from kawasaki_bridge.protocol import Hold
+
+    class Header:                     # an rmw_service_info_t's two stamps [system ns]
+        source_timestamp, received_timestamp = 1797531869_999_000_000, 1797531870_000_500_000
+
+    offset = 1797531870_000_000_000 - 10_000_000_000    # system - monotonic: 10 s at 70 s
+    handle = CommandHandle(Hold())
+    handle.written_ns = 10_002_100_000
+    assert _hold_times(handle, 0, Header()) == ""        # not a hold of /kawasaki/hold
+    with pytest.MonkeyPatch.context() as mp:
+        from kawasaki_bridge import node
+        mp.setattr(node._rclpy, "rmw_service_info_t", Header)
+        line = _hold_times(handle, 10_001_500_000, Header())
+    text = (f"[INFO] [1797531870.002200000] [kawasaki_bridge]: hold sent: /kawasaki/hold{line}\n"
+            "[INFO] [1797531870.5] [kawasaki_bridge]: hold sent: move cancelled\n")
+    marks = release.bridge_hold_marks(text, offset)
+    assert marks == [pytest.approx((10.0005, 10.0015, 10.0021))]
+    assert release.bridge_hold_times(text, offset) == pytest.approx([10.0022])
+    row = release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0, push_n=20.0,
+                           drop_n=15.8, deadband_n=0.5, scan_period=0.016, hold_decel=A,
+                           holds_sent=[10.0], hold_marks=[(9.5, 9.6, 9.7), marks[0]])
+    assert row["hold_dds_ms"] == pytest.approx(0.5)
+    assert row["hold_wake_ms"] == pytest.approx(1.0)
+    assert row["hold_write_ms"] == pytest.approx(0.6)
+    assert math.isnan(row["hold_wire_ms"])               # no KA line in this wire log
+    queued = release.bridge_hold_marks(text.replace("written 10002100000", "written 0"),
+                                       offset)
+    assert math.isnan(queued[0][2])

@@ -60,6 +60,15 @@ _HOLD_LOG = re.compile(r"release hold sent at monotonic ([0-9.]+) s")
 #: The bridge's log line after it wrote a hold of /kawasaki/hold (its ROS stamp: system clock).
 _BRIDGE_HOLD_LOG = re.compile(r"\[INFO\] \[([0-9.]+)\] \[kawasaki_bridge\]: hold sent: "
                               r"/kawasaki/hold")
+#: The times the bridge's hold log line carries (kawasaki_bridge.node._hold_times).
+_BRIDGE_HOLD_TIMES = re.compile(r"hold sent: /kawasaki/hold \(source ([0-9]+) received "
+                                r"([0-9]+) system ns; taken ([0-9]+) written ([0-9]+) "
+                                r"monotonic ns\)")
+#: The hold's way through the bridge, split by its log line's times: (key, from, to).
+HOLD_PARTS = (("hold_dds", "hold_sent", "hold_received"),   # ff_control -> DDS in the bridge
+              ("hold_wake", "hold_received", "hold_taken"),  # -> the bridge's thread took it
+              ("hold_write", "hold_taken", "hold_written"),  # -> Com 9 into the socket
+              ("hold_wire", "hold_written", "arrival"))      # -> the D71's socket (kernel)
 #: Parts of the time line, in order: (key, from, to).
 PARTS = (("sense", "push_end", "sample"),          # record + netft_node's batch
          ("delivery", "sample", "callback"),        # netft_node publish -> DDS -> ff_control
@@ -74,7 +83,7 @@ SENSOR_PARTS = (("emit", "push_end", "emitted"),       # the emulated box's reco
 FIGURES = ("release_mm", "v_mm_s", "push_end_to_taken_ms", "bound_mm", "to_taken_mm",
            "v_taken_mm_s", "brake_taken_mm", "service_ms", "to_socket_ms", "d71_read_ms",
            "emit_ms", "netft_ms", "dds_ms") + tuple(
-    f"{p[0]}_ms" for p in PARTS)
+    f"{p[0]}_ms" for p in PARTS + HOLD_PARTS)
 
 
 def profile_timing(path: Path) -> dict:
@@ -93,6 +102,20 @@ def bridge_hold_times(text: str, offset_ns: int) -> list[float]:
     hold went into the socket (indicative: a thread preempted before the log call logs
     late)."""
     return [float(m.group(1)) - offset_ns * 1e-9 for m in _BRIDGE_HOLD_LOG.finditer(text)]
+
+
+def bridge_hold_marks(text: str, offset_ns: int) -> list[tuple[float, float, float]]:
+    """(received, taken, written) [s, monotonic] of each hold of /kawasaki/hold whose
+    bridge log line carries its times: the request's reception by DDS in the bridge (its
+    system-clock stamp less ``offset_ns``; NaN when the middleware gave none), when the
+    bridge's thread took it and when its Com 9 went into the socket (NaN: queued for the
+    I/O thread)."""
+    out = []
+    for m in _BRIDGE_HOLD_TIMES.finditer(text):
+        received, taken, written = int(m.group(2)), int(m.group(3)), int(m.group(4))
+        out.append(((received - offset_ns) * 1e-9 if received else math.nan, taken * 1e-9,
+                    written * 1e-9 if written else math.nan))
+    return out
 
 
 def sample_callbacks(text: str) -> dict[int, float]:
@@ -145,7 +168,7 @@ def published_samples(rows, offset_ns: int) -> tuple[np.ndarray, np.ndarray]:
 def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
              push_n: float, drop_n: float, deadband_n: float, scan_period: float,
              hold_decel: float, holds_sent=(), callbacks=None, bridge_holds=(),
-             bursts=None, published=None) -> dict:
+             bursts=None, published=None, hold_marks=()) -> dict:
     """The release time line of the push whose end falls in (t0, t1].
 
     Args:
@@ -169,6 +192,8 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
         published: netft_node's (stamps, published) (:func:`published_samples`: a row per
             batch, its newest stamp), or None: when the batch of the let-go sample was
             published (``netft_ms``, ``dds_ms``).
+        hold_marks: the bridge's (received, taken, written) of its holds
+            (:func:`bridge_hold_marks`): they split the hold's way (:data:`HOLD_PARTS`).
 
     Returns:
         Times of each mark (NaN when it is not found), the parts [ms], v [mm/s], the release
@@ -222,6 +247,9 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     marks["com9"], marks["arrival"] = _hold_at_d71(wire_text, end - 0.05, t1)
     bridge = [b for b in bridge_holds if marks["hold_sent"] - 5e-4 < b <= t1]
     marks["bridge"] = bridge[0] if bridge else math.nan
+    taken = [h for h in hold_marks if marks["hold_sent"] - 5e-4 < h[1] <= t1]
+    marks["hold_received"], marks["hold_taken"], marks["hold_written"] = (
+        taken[0] if taken else (math.nan,) * 3)
     # The emulator takes a hold at the scan after its arrival at the socket when it knows
     # it (a KA line: SimRobot.hold(at=)), else after its own read.
     wire = marks["com9"] if math.isnan(marks["arrival"]) else marks["arrival"]
@@ -229,7 +257,7 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
                       if scan_period > 0 and not math.isnan(wire) else wire)
     marks["stopped"] = _stopped(t, p, i)
     out = {f"t_{k}": v_ for k, v_ in marks.items()}
-    for key, a, b in PARTS + SENSOR_PARTS:
+    for key, a, b in PARTS + SENSOR_PARTS + HOLD_PARTS:
         out[f"{key}_ms"] = (marks[b] - marks[a]) * 1e3
     taken = marks["taken"] - end
     out["push_end_to_taken_ms"] = taken * 1e3
@@ -380,8 +408,9 @@ def run(profile: str, pushes: int = 6, priority: str = "off",
     wire = cell.wire_log.read_text(errors="replace")
     holds = hold_log_times((log_dir / "ff_control.log").read_text(errors="replace"))
     bridge_log = log_dir / "kawasaki_bridge.log"
-    bridge_holds = bridge_hold_times(
-        bridge_log.read_text(errors="replace") if bridge_log.exists() else "", offset)
+    bridge_text = bridge_log.read_text(errors="replace") if bridge_log.exists() else ""
+    bridge_holds = bridge_hold_times(bridge_text, offset)
+    hold_marks = bridge_hold_marks(bridge_text, offset)
     bursts = emulator_bursts(sent_trace.read_text() if sent_trace.exists() else "")
     published = published_samples(
         netft_node_trace.read(netft_trace) if netft_trace.exists() else [], offset)
@@ -393,7 +422,7 @@ def run(profile: str, pushes: int = 6, priority: str = "off",
                            deadband_n=_deadband(), scan_period=float(timing["scan_period"]),
                            hold_decel=float(timing["hold_decel"]), holds_sent=holds,
                            callbacks=callbacks, bridge_holds=bridge_holds, bursts=bursts,
-                           published=published)
+                           published=published, hold_marks=hold_marks)
         except ValueError as err:
             row = {"error": str(err)}
         row["ended"] = ended
@@ -430,9 +459,9 @@ def table(result: dict) -> str:
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS + SENSOR_PARTS) + (
-        "service_ms", "to_socket_ms", "d71_read_ms", "push_end_to_taken_ms", "bound_mm",
-        "to_taken_mm",
-        "v_taken_mm_s", "brake_taken_mm")
+        "service_ms", "to_socket_ms", "d71_read_ms") + tuple(
+        f"{p[0]}_ms" for p in HOLD_PARTS) + ("push_end_to_taken_ms", "bound_mm",
+                                             "to_taken_mm", "v_taken_mm_s", "brake_taken_mm")
     lines = [head, "  " + " ".join(f"{c:>12s}" for c in cols)]
     for r in result["rows"]:
         if "error" in r:
@@ -445,6 +474,9 @@ def table(result: dict) -> str:
                  "(2 hold_decel); transit = service (-> the bridge's hold log) + d71_read "
                  "(-> the emulator's read); to_socket: -> the hold's arrival at the D71's "
                  "socket (KA), d71_read then from it; the hold is taken at the scan after it")
+    lines.append("  the hold's way (bridge log): hold_dds (ff_control's call -> DDS received it "
+                 "in the bridge) + hold_wake (-> the bridge's thread took it) + hold_write (-> "
+                 "Com 9 into the socket) + hold_wire (-> its arrival at the D71's socket)")
     lines.append("  sense + delivery = emit (-> the let-go record left the Net F/T emulator) + "
                  "netft (-> netft_node published the let-go sample) + dds (-> ff_control's "
                  "callback)")
