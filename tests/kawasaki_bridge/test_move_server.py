@@ -23,6 +23,7 @@ from rclpy.action import get_action_server_names_and_types_by_node as rclpy_acti
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from ff_interfaces.action import Move
 from ff_shutdown import SIGNAL_POLL
@@ -281,3 +282,60 @@ def test_a_callback_that_raises_ends_the_loop_through_on_error(rclpy_context, ro
         loop.destroy()
         node.destroy_node()
         publisher_node.destroy_node()
+
+
+# --- EntityLoop: a service taken on the loop, answered later from another thread ------------
+def test_a_service_is_taken_on_the_loop_and_answered_from_another_thread(rclpy_context,
+                                                                         ros_domain_id):
+    # The node is also on a spinning executor, which must take none of the requests; the
+    # loop takes a second request while the first one's answer is still outstanding.
+    node = Node("test_entity_loop_srv", context=rclpy_context)
+    caller = Client(rclpy_context)
+    service = node.create_service(Trigger, "/test/trigger", lambda _q, r: r,
+                                  callback_group=Apart())
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor_stop = threading.Event()
+    executor_thread = threading.Thread(target=spin, args=(executor, executor_stop),
+                                       daemon=True)
+    loop = EntityLoop(rclpy_context)
+    taken: list[tuple[object, str]] = []
+
+    def take(_request, header) -> None:
+        taken.append((header, threading.current_thread().name))
+    loop.services.append((service, take))
+    errors: list[Exception] = []
+    thread = threading.Thread(target=loop.run, args=(SIGNAL_POLL, errors.append),
+                              name="srv-loop", daemon=True)
+    client = caller.node.create_client(Trigger, "/test/trigger")
+    try:
+        executor_thread.start()
+        thread.start()
+        assert client.wait_for_service(timeout_sec=WAIT)
+        first = client.call_async(Trigger.Request())
+        second = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + WAIT
+        while len(taken) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [name for _, name in taken] == ["srv-loop", "srv-loop"]
+        assert not first.done() and not second.done()    # nobody answered: not the executor
+        for k, (header, _) in enumerate(reversed(taken)):
+            answer = threading.Thread(target=service.send_response,
+                                      args=(Trigger.Response(success=True, message=str(k)),
+                                            header))
+            answer.start()
+            answer.join(WAIT)
+        deadline = time.monotonic() + WAIT
+        while not (first.done() and second.done()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert (first.result().message, second.result().message) == ("1", "0")
+        assert errors == []
+    finally:
+        loop.stop()
+        thread.join(WAIT)
+        executor_stop.set()
+        executor_thread.join(WAIT)
+        executor.shutdown(timeout_sec=2.0)
+        caller.close()
+        loop.destroy()
+        node.destroy_node()
