@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from kawasaki_bridge import protocol as p
-from sim_cell import d71_motion
+from sim_cell import d71_motion, d71_server
 from sim_cell.d71_config import D71Config, validate_parameters
 from sim_cell.d71_server import D71Emulator
 from sim_cell.errors import SimCellError
@@ -519,3 +519,31 @@ def test_a_packet_is_logged_with_the_kernels_arrival_at_the_socket_not_its_read_
     assert read >= released > after
     _, ka = ka_of("000008")
     assert ka[1] == "KA" and int(ka[5]) >= p.PACKET_SIZE     # the heartbeat (and more)
+
+
+def test_a_command_taken_at_its_pc_scan_is_checked_then_not_at_the_check_tasks_poll(
+        monkeypatch):
+    """With a PC scan (d71_conservative: 16 ms) a motion command waits for the scan, and the
+    tick task takes it then: the check task, woken at the packet's read when there was no
+    command to check yet, must be woken again, not left until its poll or the next packet
+    read (a heartbeat: the reply and a queued move's blend came ~50 ms late). The poll is
+    made 30 s and the peer sends nothing while it waits (the watchdog is 10 s), so a missed
+    wake-up shows as a missing reply."""
+    monkeypatch.setattr(d71_server, "CHECK_POLL", 30.0)
+    emu = D71Emulator(SimRobot(HOME), port=0,
+                      config=D71Config(state_rate=50.0, scan_period=0.016, watchdog=10.0))
+    emu.start()
+    try:
+        peer = Peer(emu.port)
+        peer.pump(0.1, heartbeat=False)
+        for cmd_id in (7, 8, 9):
+            peer.send(p.MoveJointsRelative(cmd_id, (0.005,) + (0.0,) * 5).pack())
+            end = time.monotonic() + 5.0
+            while not any(isinstance(pk, p.CommandReply) and pk.id == cmd_id
+                          for pk in peer.packets):
+                assert time.monotonic() < end, f"no reply to {cmd_id}: not checked"
+                peer.pump(0.02, heartbeat=False)
+            assert peer.reply(cmd_id) == p.Reply.OK
+        peer.close()
+    finally:
+        emu.stop()

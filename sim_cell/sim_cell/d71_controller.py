@@ -227,6 +227,11 @@ class D71Controller:
         self.queue.take_for_check(cmd, session, now)
         return self._check_inline(now) if self.inline_planning else []
 
+    @property
+    def checks_waiting(self) -> bool:
+        """True while a taken motion command waits for its check (:meth:`next_plan_job`)."""
+        return self.queue.checks_waiting
+
     def next_plan_job(self) -> PlanJob | None:
         """The next motion command to check (see :meth:`MotionQueue.next_plan_job`)."""
         return self.queue.next_plan_job()

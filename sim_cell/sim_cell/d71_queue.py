@@ -126,6 +126,11 @@ class MotionQueue:
         """Whether a motion command ``com`` may be taken now (else it is replied busy)."""
         return len(self) < CAPACITY if com in QUEUED_COMS else not self.busy
 
+    @property
+    def checks_waiting(self) -> bool:
+        """True while a taken motion command waits for the robot program's check."""
+        return bool(self._jobs)
+
     def take_for_check(self, cmd: p.Packet, session, now: float) -> None:
         """The receive task took ``cmd`` at ``now`` [s] (its room was checked)."""
         self._jobs.append(PlanJob(cmd, session, now, self._holds))

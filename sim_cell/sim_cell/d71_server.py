@@ -44,6 +44,9 @@ from sim_cell.wire_log import WireLog
 log = logging.getLogger(__name__)
 
 TICK_MAX = 0.01  # [s] the tick task looks at least this often
+#: [s] The check task looks for a taken motion command at least this often; it is woken as
+#: one is taken (by the receive task, or the tick task at the command's PC scan).
+CHECK_POLL = 0.05
 
 
 class _Connection:
@@ -302,7 +305,7 @@ class D71Emulator:
             with self._lock:
                 job = self.controller.next_plan_job()
             if job is None:
-                if self._plan_wake.wait(0.05):
+                if self._plan_wake.wait(CHECK_POLL):
                     self._plan_wake.clear()
                 continue
             try:
@@ -326,6 +329,11 @@ class D71Emulator:
                 conn = self._conn
                 out = self.controller.step(now)
                 deadline = self.controller.next_deadline(now)
+                check = self.controller.checks_waiting
+            if check:
+                # A command taken at its PC scan (it waited in the inbox, scan_period > 0)
+                # is checked now: the check task woke at the packet's read and found none.
+                self._plan_wake.set()
             if conn is not None:
                 for packet in out.packets:  # a state pair logged at the time it was read
                     state = isinstance(packet, (p.PoseState, p.JointState))
