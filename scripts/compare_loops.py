@@ -6,10 +6,14 @@ loop_metrics), for each loop mode on each controller timing profile (config/
 d71_timing_ideal.yaml, config/d71_timing_conservative.yaml) with the seed-style loop beside
 it in the same cell: reaction, stepping, admittance, ripple, release travel, zero-increment
 packets, contact settling, PC-side latency; each against its target, pass/FAIL and by how
-much it misses. ``--json FILE`` also writes the figures.
+much it misses, then every held push's figures per mode with their median and the worst.
+``--json FILE`` also writes the figures. ``--runs N`` (``--pushes N``) held pushes per mode
+(default 2); ``--mode M`` (repeatable) only those modes, ``--no-seed`` without the
+seed-style loop (for tracing one mode over many pushes; the issue's table wants both).
 
 ``python scripts/compare_loops.py [--profile ideal|d71_conservative ...] [--runs N]
-[--json FILE] [--bag DIR] [--plot DIR [--all-modes]] [--markdown FILE]``
+[--mode M ...] [--no-seed] [--json FILE] [--bag DIR] [--plot DIR [--all-modes]]
+[--markdown FILE]``
 ``python scripts/compare_loops.py --from-json FILE [--plot DIR] [--markdown FILE]``
 ``python scripts/compare_loops.py --contact [--profile P ...] [--stiffness N/m ...]
 [--mode M ...] [--runs N] [--no-seed] [--set NAME=VALUE ...] [--json FILE]``
@@ -75,7 +79,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("--profile", action="append", choices=loops.PROFILES,
                         help="timing profile (repeatable; default: all)")
-    parser.add_argument("--runs", type=int, default=2, help="held pushes per mode")
+    parser.add_argument("--runs", "--pushes", type=int, default=2,
+                        help="held pushes per mode (each push's figures are printed)")
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
     parser.add_argument("--bag", type=Path, help="folder of the bags (loops_<profile>)")
     parser.add_argument("--plot", type=Path,
@@ -91,11 +96,11 @@ def main() -> int:
     parser.add_argument("--stiffness", type=float, action="append",
                         help="--contact: table stiffness [N/m] (repeatable; default 5000)")
     parser.add_argument("--mode", action="append", choices=tuple(loops.MODES),
-                        help="--contact: loop mode (repeatable; default every mode)")
+                        help="loop mode (repeatable; default every mode)")
     parser.add_argument("--set", action="append", metavar="NAME=VALUE", default=[],
                         help="--contact: an ff_control parameter of the cell (repeatable)")
     parser.add_argument("--no-seed", action="store_true",
-                        help="--contact: without the seed-style loop")
+                        help="without the seed-style loop (the default: beside the modes)")
     parser.add_argument("--settling", action="store_true",
                         help="the earlier settling comparison instead")
     parser.add_argument("--log-dir", type=Path, help="--settling: node logs")
@@ -107,8 +112,11 @@ def main() -> int:
             result = {"profiles": [p for path in args.from_json
                                    for p in _load_result(path)["profiles"]]}
         else:
-            result = loops.run(args.runs, tuple(args.profile or loops.PROFILES),
-                               bag_dir=args.bag)
+            if args.runs < 1:
+                raise SystemExit(f"compare_loops: --runs {args.runs} must be >= 1")
+            modes = None if not args.mode else {m: loops.MODES[m] for m in args.mode}
+            result = loops.run(args.runs, tuple(args.profile or loops.PROFILES), modes,
+                               bag_dir=args.bag, seed=not args.no_seed)
         print(loops.table(result))
         if args.json:
             args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")

@@ -103,3 +103,26 @@ def test_the_contact_table_has_a_line_per_loop_and_stiffness():
     assert "0.70, 0.75" in lines[0]
     assert any(line.startswith("  seed-style") and "ended early: ['x']" in line
                for line in text.splitlines())
+
+
+def test_the_table_lists_every_push_then_the_median_and_the_worst():
+    res = result()
+    pushes = [{"stepping": 0.0, "ripple": 9.0, "admittance": 5.4, "reaction": 90.0,
+               "release": 2.0, "packets": 37.0, "busy": 0.0},
+              {"stepping": 12.0, "ripple": 49.0, "admittance": 4.6, "reaction": 130.0,
+               "release": 4.5, "packets": 30.0, "busy": 1.0, "ended": "aborted"},
+              {"stepping": 2.0, "ripple": 10.0, "admittance": 5.3, "reaction": 100.0,
+               "release": 3.0, "packets": 36.0, "busy": 0.0}]
+    res["profiles"][0]["modes"]["waiting"]["per_run"] = pushes
+    lines = loops.table(res).splitlines()
+    at = lines.index("  waiting, per push: stepping [%], ripple [%], admittance [mm/s/N], "
+                     "reaction [ms], release [mm], packets, busy")
+    rows = [line.split() for line in lines[at + 1:at + 6]]
+    assert [r[:3] for r in rows[:3]] == [["push", "1:", "0"], ["push", "2:", "12"],
+                                         ["push", "3:", "2"]]
+    assert "ended early: aborted" in lines[at + 2]
+    assert rows[3] == ["median:", "2", "10", "5.3", "100", "3", "36", "0"]
+    # the worst: highest stepping, ripple, reaction, release, busy; lowest admittance, packets
+    assert rows[4] == ["worst:", "12", "49", "4.6", "130", "4.5", "30", "1"]
+    # a mode without figures per push (the seed's, here: an older result) has no such lines
+    assert not any(line.startswith("  seed-style, per push") for line in lines)

@@ -45,3 +45,10 @@ def test_contact_refuses_a_bad_stiffness_or_setting_before_any_cell_starts():
                              timeout=60, check=False)
         assert out.returncode == 1, out.stdout
         assert words in out.stderr
+
+
+def test_no_pushes_is_refused_before_any_cell_starts():
+    out = subprocess.run([*SCRIPT, "--pushes", "0", "--mode", "auto", "--no-seed"],
+                         capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 1, out.stdout
+    assert "compare_loops: --runs 0 must be >= 1" in out.stderr

@@ -299,8 +299,9 @@ def default_mode(modes: dict[str, dict], defaults: dict) -> str:
 
 
 def run_profile(profile: str, runs: int = 2, modes: dict | None = None,
-                bag: Path | None = None) -> dict:
-    """Start a cell on ``profile``; run every mode and the seed-style loop; return figures.
+                bag: Path | None = None, seed: bool = True) -> dict:
+    """Start a cell on ``profile``; run every mode (``modes``, default :data:`MODES`) and,
+    with ``seed``, the seed-style loop, ``runs`` held pushes each; return figures.
 
     The run is recorded into the MCAP bag ``bag`` (default: ``bag`` in the run's log folder)
     with the phase marks of every push beside it (:mod:`ff_tools.push_plot`).
@@ -309,7 +310,8 @@ def run_profile(profile: str, runs: int = 2, modes: dict | None = None,
     from ..simcell import Cell
 
     modes = dict(MODES if modes is None else modes)
-    modes[SEED[0]] = SEED[1]
+    if seed:
+        modes[SEED[0]] = SEED[1]
     log_dir = Path(tempfile.mkdtemp(prefix=f"bench_loops_{profile}_"))
     bag = Path(bag) if bag is not None else log_dir / "bag"
     trace_path = log_dir / "increments.trace"
@@ -365,16 +367,18 @@ def run_profile(profile: str, runs: int = 2, modes: dict | None = None,
 
 
 def run(runs: int = 2, profiles=PROFILES, modes: dict | None = None,
-        bag_dir: Path | None = None) -> dict:
+        bag_dir: Path | None = None, seed: bool = True) -> dict:
     """Run :func:`run_profile` for each profile (one cell after the other).
 
     Args:
         bag_dir: folder of the bags (``loops_<profile>``, must not exist yet); None: each in
             its run's log folder.
+        seed: with the seed-style loop beside the modes (the issue's comparison).
     """
     use_own_domain()
     return {"profiles": [run_profile(p, runs, modes, None if bag_dir is None
-                                     else Path(bag_dir) / f"loops_{p}") for p in profiles]}
+                                     else Path(bag_dir) / f"loops_{p}", seed)
+                         for p in profiles]}
 
 
 def _verdicts(profile: dict) -> dict[str, dict[str, lm.Verdict | None]]:
@@ -423,9 +427,39 @@ def table(result: dict) -> str:
             dominant = _dominant(f)
             if dominant:
                 lines.append(f"  {mode}: latency p99 dominated by {dominant}")
+        lines += push_lines(profile)
         lines.append(f"  logs: {profile['logs']}")
         lines.append("")
     return "\n".join(lines)
+
+
+#: The per-push figures :func:`push_lines` shows, with the worse end of each (max or min).
+PUSH_FIGURES = (("stepping", "%", max), ("ripple", "%", max), ("admittance", "mm/s/N", min),
+                ("reaction", "ms", max), ("release", "mm", max), ("packets", "", min),
+                ("busy", "", max))
+
+
+def push_lines(profile: dict) -> list[str]:
+    """Every held push's figures per mode (a line each), then their median and the worst."""
+    lines = []
+    for mode, f in profile["modes"].items():
+        pushes = [h for h in f.get("per_run") or []
+                  if all(key in h for key, _, _ in PUSH_FIGURES)]
+        if not pushes:
+            continue        # (an older result: no figures per push)
+        lines.append(f"  {mode}, per push: " + ", ".join(
+            f"{key}{' [' + unit + ']' if unit else ''}" for key, unit, _ in PUSH_FIGURES))
+        for i, h in enumerate(pushes, 1):
+            lines.append(f"    push {i:2d}: " + " ".join(
+                f"{float(h[key]):7.3g}" for key, _, _ in PUSH_FIGURES)
+                + (f"  ended early: {h['ended']}" if h.get("ended") else ""))
+        for name, pick in (("median", None), ("worst", True)):
+            values = []
+            for key, _, worse in PUSH_FIGURES:
+                column = [float(h[key]) for h in pushes]
+                values.append(median(column) if pick is None else worse(column))
+            lines.append(f"    {name:>7s}: " + " ".join(f"{v:7.3g}" for v in values))
+    return lines
 
 
 def plot(result: dict, folder: Path, all_modes: bool = False) -> list[Path]:
