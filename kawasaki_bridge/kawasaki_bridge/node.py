@@ -78,6 +78,12 @@ RESULT_TIMEOUT = 1.0
 #: behind that one); after this many attempts it ends busy.
 CHECK_ATTEMPTS = 3
 HELD_IN_CHECK = "held (Com 9)"   # a move whose check a hold overtook: expected, not an error
+#: [s] Python's GIL switch interval in the bridge process (main): a thread that wants the GIL
+#: asks for it after this long (Python's default 5 ms). The bridge-hold thread waking for a
+#: hold, and again after its write, waited ~4-5 ms for the GIL behind the node's other
+#: threads in bench_release's slowest holds (the Com 9's socket arrival 3.3-4.6 ms before its
+#: write stamp).
+SWITCH_INTERVAL = 0.0005
 _PACKETS = {p.Com.MOVE_POSE: p.MovePose, p.Com.MOVE_JOINTS: p.MoveJoints,
             p.Com.MOVE_JOINTS_REL: p.MoveJointsRelative,
             p.Com.MOVE_FLANGE_REL: p.MoveFlangeRelative}
@@ -779,6 +785,7 @@ def main(args: list[str] | None = None) -> int:
     executor, the node and last the context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     signals = StopSignals()
     if signals.stopped_early(NODE_NAME):
         return 0
