@@ -207,7 +207,7 @@ def test_the_hold_s_way_through_the_bridge_is_split_by_its_log_line():
     from kawasaki_bridge.protocol import Hold
 
     class Header:                     # an rmw_service_info_t's two stamps [system ns]
-        source_timestamp, received_timestamp = 1797531869_999_000_000, 1797531870_000_500_000
+        source_timestamp, received_timestamp = 1797531870_000_500_000, 1797531870_000_600_000
 
     offset = 1797531870_000_000_000 - 10_000_000_000    # system - monotonic: 10 s at 70 s
     handle = CommandHandle(Hold())
@@ -225,7 +225,7 @@ def test_the_hold_s_way_through_the_bridge_is_split_by_its_log_line():
     row = release.timeline(wire_log(), [10.0035], [0.05], 9.6, 11.0, push_n=20.0,
                            drop_n=15.8, deadband_n=0.5, scan_period=0.016, hold_decel=A,
                            holds_sent=[10.0], hold_marks=[(9.5, 9.6, 9.7), marks[0]])
-    assert row["hold_dds_ms"] == pytest.approx(0.5)
+    assert row["hold_call_ms"] == pytest.approx(0.5)
     assert row["hold_wake_ms"] == pytest.approx(1.0)
     assert row["hold_write_ms"] == pytest.approx(0.6)
     assert math.isnan(row["hold_wire_ms"])               # no KA line in this wire log

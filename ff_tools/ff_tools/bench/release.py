@@ -65,8 +65,8 @@ _BRIDGE_HOLD_TIMES = re.compile(r"hold sent: /kawasaki/hold \(source ([0-9]+) re
                                 r"([0-9]+) system ns; taken ([0-9]+) written ([0-9]+) "
                                 r"monotonic ns\)")
 #: The hold's way through the bridge, split by its log line's times: (key, from, to).
-HOLD_PARTS = (("hold_dds", "hold_sent", "hold_received"),   # ff_control -> DDS in the bridge
-              ("hold_wake", "hold_received", "hold_taken"),  # -> the bridge's thread took it
+HOLD_PARTS = (("hold_call", "hold_sent", "hold_source"),    # ff_control's call -> DDS write
+              ("hold_wake", "hold_source", "hold_taken"),    # -> the bridge's thread took it
               ("hold_write", "hold_taken", "hold_written"),  # -> Com 9 into the socket
               ("hold_wire", "hold_written", "arrival"))      # -> the D71's socket (kernel)
 #: Parts of the time line, in order: (key, from, to).
@@ -105,15 +105,16 @@ def bridge_hold_times(text: str, offset_ns: int) -> list[float]:
 
 
 def bridge_hold_marks(text: str, offset_ns: int) -> list[tuple[float, float, float]]:
-    """(received, taken, written) [s, monotonic] of each hold of /kawasaki/hold whose
-    bridge log line carries its times: the request's reception by DDS in the bridge (its
+    """(source, taken, written) [s, monotonic] of each hold of /kawasaki/hold whose bridge
+    log line carries its times: the request's DDS source stamp (ff_control's write; its
     system-clock stamp less ``offset_ns``; NaN when the middleware gave none), when the
     bridge's thread took it and when its Com 9 went into the socket (NaN: queued for the
-    I/O thread)."""
+    I/O thread). The line's reception stamp is not used: Fast DDS (rmw_fastrtps, Jazzy)
+    gives the source stamp there too (equal in every hold of every run)."""
     out = []
     for m in _BRIDGE_HOLD_TIMES.finditer(text):
-        received, taken, written = int(m.group(2)), int(m.group(3)), int(m.group(4))
-        out.append(((received - offset_ns) * 1e-9 if received else math.nan, taken * 1e-9,
+        source, taken, written = int(m.group(1)), int(m.group(3)), int(m.group(4))
+        out.append(((source - offset_ns) * 1e-9 if source else math.nan, taken * 1e-9,
                     written * 1e-9 if written else math.nan))
     return out
 
@@ -192,7 +193,7 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
         published: netft_node's (stamps, published) (:func:`published_samples`: a row per
             batch, its newest stamp), or None: when the batch of the let-go sample was
             published (``netft_ms``, ``dds_ms``).
-        hold_marks: the bridge's (received, taken, written) of its holds
+        hold_marks: the bridge's (source, taken, written) of its holds
             (:func:`bridge_hold_marks`): they split the hold's way (:data:`HOLD_PARTS`).
 
     Returns:
@@ -248,7 +249,7 @@ def timeline(wire_text: str, sample_t, sample_force, t0: float, t1: float, *,
     bridge = [b for b in bridge_holds if marks["hold_sent"] - 5e-4 < b <= t1]
     marks["bridge"] = bridge[0] if bridge else math.nan
     taken = [h for h in hold_marks if marks["hold_sent"] - 5e-4 < h[1] <= t1]
-    marks["hold_received"], marks["hold_taken"], marks["hold_written"] = (
+    marks["hold_source"], marks["hold_taken"], marks["hold_written"] = (
         taken[0] if taken else (math.nan,) * 3)
     # The emulator takes a hold at the scan after its arrival at the socket when it knows
     # it (a KA line: SimRobot.hold(at=)), else after its own read.
@@ -474,9 +475,10 @@ def table(result: dict) -> str:
                  "(2 hold_decel); transit = service (-> the bridge's hold log) + d71_read "
                  "(-> the emulator's read); to_socket: -> the hold's arrival at the D71's "
                  "socket (KA), d71_read then from it; the hold is taken at the scan after it")
-    lines.append("  the hold's way (bridge log): hold_dds (ff_control's call -> DDS received it "
-                 "in the bridge) + hold_wake (-> the bridge's thread took it) + hold_write (-> "
-                 "Com 9 into the socket) + hold_wire (-> its arrival at the D71's socket)")
+    lines.append("  the hold's way (bridge log): hold_call (ff_control's call -> its DDS write, "
+                 "the request's source stamp) + hold_wake (-> the bridge's thread took it: DDS, "
+                 "wake-up, GIL) + hold_write (-> Com 9 into the socket) + hold_wire (-> its "
+                 "arrival at the D71's socket; < 0: the write's stamp came late)")
     lines.append("  sense + delivery = emit (-> the let-go record left the Net F/T emulator) + "
                  "netft (-> netft_node published the let-go sample) + dds (-> ff_control's "
                  "callback)")
