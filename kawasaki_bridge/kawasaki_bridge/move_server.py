@@ -9,7 +9,8 @@ before the goal callback ran: sent by ff_control -> the goal callback was ~1.5 m
 in the :class:`Apart` callback group no executor waits on it: :class:`EntityLoop` waits on
 its entities alone (a wait set of the goal, cancel and result services and the expiry
 timer, the bridge's ``/kawasaki/controller_wrench`` subscription, and a guard condition to
-stop) and runs each callback on the thread that woke.
+stop) and runs each callback on the thread that woke. A second EntityLoop serves the
+bridge's ``/kawasaki/hold`` alone (a service: taken on its thread, answered from another).
 
 That thread must never block, so a goal's execution (which waits for the move's
 completion) runs on :class:`GoalThreads` (:meth:`OwnThreadsActionServer.notify_execute`),
