@@ -118,7 +118,10 @@ class _Run:
         self.ended: LoopEnded | None = None
         self.wake = threading.Event()
         self.stream_error = False
-        self.flight: list[tuple[MoveCall, np.ndarray, np.ndarray]] = []  # (call, target, joints)
+        # (call, target, joints): appended by a send, otherwise replaced, never edited in
+        # place (the release watch keeps its view per list and length: _release_view).
+        self.flight: list[tuple[MoveCall, np.ndarray, np.ndarray]] = []
+        self.release_view: tuple | None = None
         self.release_holds = 0      # holds sent because the operator let go
         self.overtaken: list[MoveCall] = []  # released, not yet accepted by the bridge
         self.busy_drops = 0         # increments the controller dropped as busy (reply 4)
@@ -213,8 +216,9 @@ class GoalRunner(StreamingMoves, WaitingMoves):
             # Before the checks: the goal thread's wake-up overlaps them (it needs the GIL
             # they hold anyway). A hold they send drops what it computes (release_holds).
             run.wake.set()
+        values = wrench_in_base.tolist()    # plain floats: both checks run on every sample
         try:
-            run.loop.check_wrench(wrench_in_base[:3], wrench_in_base[3:])
+            run.loop.check_sample(values)
         except LoopEnded as ended:
             # Under the send locks (streamed increments, contact steps): a step either went
             # out before this end (in flight: this hold and _finish's stop it) or sees the
@@ -223,7 +227,7 @@ class GoalRunner(StreamingMoves, WaitingMoves):
                 run.end(ended)
             self.mover.hold("wrench limit")
             return
-        self._release_on_sample(run, wrench_in_base)
+        self._release_on_sample(run, values)
         self._touch_on_sample(run, wrench_in_base)
 
     def _sample_wakes(self, run: _Run) -> bool:
