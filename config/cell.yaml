@@ -124,6 +124,8 @@ sim_cell:
   ros__parameters:
     host: 127.0.0.1
     d71_port: 49200
+    d71_recv_priority: 0              # SCHED_FIFO of the Python D71's receive task, 0: normal
+                                      # (a real D71 reads its socket on its own CPU; bench_release: 11)
     d71_backend: python               # python emulator | as: the shipped ffcell.as interpreted
     d71_program: ""                   # AS file of the 'as' backend ("" : kawasaki_bridge/as/ffcell.as)
     d71_timing_file: ""               # controller timing profile (config/d71_timing_*.yaml; "" none)

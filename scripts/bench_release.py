@@ -10,8 +10,8 @@ scan), brake (-> the flange stopped), with the bound v * (push end -> hold taken
 v^2 / (2 hold_decel) beside the measured travel.
 
 Usage: ``./run py scripts/bench_release.py [--profile ideal|d71_conservative ...]
-[--pushes N] [--priority fifo|off] [--netft-fifo N] [--json FILE]`` (under
-/work/coord/cellslot on a shared machine).
+[--pushes N] [--priority fifo|off] [--netft-fifo N] [--d71-fifo N] [--json FILE]``
+(under /work/coord/cellslot on a shared machine).
 """
 
 from __future__ import annotations
@@ -38,12 +38,16 @@ def main() -> int:
                         help="sim_cell's netft_sender_priority: the Net F/T emulator's sender "
                              "at SCHED_FIFO N (default %(default)s, above bringup's PC nodes; "
                              "0: normal)")
+    parser.add_argument("--d71-fifo", type=int, default=release.D71_FIFO, metavar="N",
+                        help="sim_cell's d71_recv_priority: the D71 emulator's receive task "
+                             "at SCHED_FIFO N (default %(default)s; 0: normal)")
     args = parser.parse_args()
     if args.pushes < 1:
         parser.error("--pushes must be >= 1")
     results = []
     for profile in args.profile or loops.PROFILES:
-        result = release.run(profile, args.pushes, args.priority, args.netft_fifo)
+        result = release.run(profile, args.pushes, args.priority, args.netft_fifo,
+                             args.d71_fifo)
         print(release.table(result), flush=True)
         results.append(result)
     if args.json:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import socket
+import threading
 import time
 
 import numpy as np
@@ -547,3 +549,68 @@ def test_a_command_taken_at_its_pc_scan_is_checked_then_not_at_the_check_tasks_p
         peer.close()
     finally:
         emu.stop()
+
+
+def _fifo_permitted() -> bool:
+    """Whether this process may put a thread on SCHED_FIFO (tried on a helper thread)."""
+    result = []
+
+    def probe():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except OSError:
+            result.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return result[0]
+
+
+def _recv_thread_ids() -> list[int]:
+    return [t.native_id for t in threading.enumerate() if t.name == "d71-recv" and t.is_alive()]
+
+
+@pytest.mark.parametrize("priority", [0, 3])
+def test_the_receive_task_runs_at_its_fifo_priority_or_says_why_not(priority):
+    """d71_recv_priority: the thread that reads the client's socket (a real D71 reads it on
+    its own CPU) runs at SCHED_FIFO, read back from the kernel by its thread id; the
+    emulator's other threads and the caller's keep normal scheduling."""
+    emu = D71Emulator(SimRobot(HOME), port=0, config=D71Config(state_rate=100.0),
+                      recv_priority=priority)
+    assert emu.recv_scheduling == "not started"
+    emu.start()
+    peer = None
+    try:
+        peer = Peer(emu.port)
+        peer.pump(0.1)
+        wait_until(lambda: emu.recv_scheduling != "not started" and _recv_thread_ids(), 2.0)
+        (tid,) = _recv_thread_ids()
+        got = emu.recv_scheduling
+        if priority == 0:
+            assert got == "normal"
+            assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+        elif _fifo_permitted():
+            assert got == "SCHED_FIFO 3"
+            assert os.sched_getscheduler(tid) == os.SCHED_FIFO
+            assert os.sched_getparam(tid).sched_priority == 3
+        else:
+            assert got.startswith("normal (SCHED_FIFO 3 refused"), got
+            assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+        for t in emu._threads:      # accept, tick and check tasks: normal
+            assert os.sched_getscheduler(t.native_id) == os.SCHED_OTHER
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+        target = HOME + np.radians([2, 0, 0, 0, 0, 0])
+        assert run(peer, p.MoveJoints(1, tuple(target))) == p.Reply.OK   # it still serves
+    finally:
+        if peer is not None:
+            peer.close()
+        emu.stop()
+
+
+def test_a_receive_priority_for_the_as_backend_is_refused():
+    from sim_cell.d71_backend import make_d71
+
+    with pytest.raises(SimCellError, match="d71_recv_priority = 5 is for the python backend"):
+        make_d71("as", SimRobot(HOME), "127.0.0.1", 0, D71Config(), recv_priority=5)

@@ -84,16 +84,17 @@ class D71Backend(Protocol):
 
 def make_d71(backend: str, robot: SimRobot, host: str, port: int, config: D71Config,
              program: str = "", echo: Callable[[str], None] | None = None,
-             timing_file: str = "") -> D71Backend:
+             timing_file: str = "", recv_priority: int = 0) -> D71Backend:
     """Return the D71 of the simulated cell for ``backend`` (not started).
 
     ``timing_file`` (a :mod:`sim_cell.timing` profile) overrides the config's state rate
     and latencies and sets the robot's hold deceleration; with the AS backend it also sets
-    the PC step budget.
+    the PC step budget. ``recv_priority``: SCHED_FIFO priority of the Python emulator's
+    receive task (0: normal); the AS backend's tasks have none.
 
     Raises:
         SimCellError: an unknown backend (names the value and the choices), a bad timing
-            file.
+            file, a ``recv_priority`` for the AS backend.
         ASError: the AS program does not parse (file, line, statement).
     """
     timing = load_timing(timing_file) if timing_file else None
@@ -104,9 +105,13 @@ def make_d71(backend: str, robot: SimRobot, host: str, port: int, config: D71Con
 
         if timing is not None:
             config = replace(apply_to_config(timing, config), scan_period=timing.scan_period)
-        return D71Emulator(robot, host, port, config)
+        return D71Emulator(robot, host, port, config, recv_priority=recv_priority)
     if backend == "as":
         from sim_cell.as_d71 import ASD71
+
+        if recv_priority:
+            raise SimCellError(f"d71_recv_priority = {recv_priority} is for the python "
+                               "backend: the AS backend's PC tasks keep normal scheduling")
 
         return ASD71(robot, host, port, config, program or None, echo, timing)
     raise SimCellError(f"d71_backend = {backend!r}; choose one of {', '.join(BACKENDS)}")

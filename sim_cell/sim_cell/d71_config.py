@@ -73,6 +73,9 @@ def _fixed(name: str, default: object, description: str, low: float | None = Non
 D71_PARAMETERS: tuple[Param, ...] = (
     _fixed("host", "127.0.0.1", "address the emulators bind (loopback)", non_empty=True),
     _fixed("d71_port", 49200, "D71 emulator TCP port", 1, 65535),
+    _fixed("d71_recv_priority", 0, "SCHED_FIFO priority of the Python D71's receive task "
+           "(a real D71 reads its socket on its own CPU, never waiting for the PC's; above "
+           "bringup's PC nodes at 10: 11); 0: normal scheduling (python backend only)", 0, 99),
     _fixed("netft_port", 49152, "Net F/T RDT UDP port", 1, 65535),
     _fixed("http_port", 8049, "Net F/T HTTP port", 1, 65535),
     _knob("allowed_client", "", "'' any client; else only this address"),

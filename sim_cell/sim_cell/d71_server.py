@@ -39,6 +39,7 @@ from sim_cell.d71_controller import D71Controller, Session
 from sim_cell.d71_faults import D71Faults
 from sim_cell.errors import SimCellError
 from sim_cell.robot import SimRobot
+from sim_cell.scheduling import run_at_fifo
 from sim_cell.wire_log import WireLog
 
 log = logging.getLogger(__name__)
@@ -69,13 +70,19 @@ class D71Emulator:
         host: address to listen on (127.0.0.1).
         port: TCP port; 0 picks a free one (see :attr:`port`).
         config: initial :class:`D71Config`.
+        recv_priority: SCHED_FIFO priority of the receive task's thread (``d71-recv``,
+            :func:`~sim_cell.scheduling.run_at_fifo`); 0: normal scheduling, where a packet
+            may wait in the socket for a core behind the PC's processes, as on no real D71.
     """
 
     description = "emulator"
 
     def __init__(self, robot: SimRobot, host: str = "127.0.0.1", port: int = 49200,
-                 config: D71Config | None = None) -> None:
+                 config: D71Config | None = None, recv_priority: int = 0) -> None:
         self.robot = robot
+        self.recv_priority = recv_priority
+        #: what the receive task's thread runs at (run_at_fifo's answer), per connection
+        self.recv_scheduling = "not started"
         self.host = host
         self._req_port = port
         self._config = config or D71Config()
@@ -236,6 +243,10 @@ class D71Emulator:
             t.start()
 
     def _serve(self, conn: _Connection) -> None:
+        self.recv_scheduling = run_at_fifo(self.recv_priority)
+        if self.recv_priority and not self.recv_scheduling.startswith("SCHED_FIFO"):
+            log.warning("D71 emulator: its receive task runs at %s: packets wait for the "
+                        "PC's processes", self.recv_scheduling)
         buf = p.StreamBuffer()
         while not self._stop.is_set() and not conn.closed.is_set():
             if self.faults["stall"]:

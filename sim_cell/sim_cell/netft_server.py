@@ -24,6 +24,7 @@ from ff_shutdown.stacks import join_or_dump
 from netft_node import rdt
 from sim_cell.errors import SimCellError
 from sim_cell.netft_box import NetFTBox
+from sim_cell.scheduling import run_at_fifo
 
 _log = logging.getLogger(__name__)
 
@@ -197,23 +198,6 @@ class NetFTEmulator(NetFTBox):
                 _log.warning("Net F/T emulator send failed: %s", err)
                 return
             self.sent(datagram, self._clock())
-
-
-def run_at_fifo(priority: int) -> str:
-    """Put the calling thread on SCHED_FIFO ``priority`` (1..99; 0: leave it as it is).
-
-    The Net F/T box samples and sends on its own processor: its records never wait for the
-    PC's. Here its sender shares two cores with the PC's nodes, and at normal priority it
-    sent records in bursts 10-70 ms late under load (the stream's gap then delays the
-    let-go sample). Returns what the thread runs at: "SCHED_FIFO N", "normal" or why not.
-    """
-    if priority <= 0:
-        return "normal"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:   # no CAP_SYS_NICE / RLIMIT_RTPRIO, not Linux
-        return f"normal (SCHED_FIFO {priority} refused: {getattr(err, 'strerror', err)})"
-    return f"SCHED_FIFO {priority}"
 
 
 def request_waiter(sock: socket.socket) -> Callable[[float], bool]:

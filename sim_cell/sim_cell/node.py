@@ -72,7 +72,8 @@ class SimCellNode(Node):
         self.d71 = make_d71(values["d71_backend"], self.robot, values["host"],
                             int(values["d71_port"]), config, values["d71_program"],
                             echo=self.get_logger().info,
-                            timing_file=values["d71_timing_file"])
+                            timing_file=values["d71_timing_file"],
+                            recv_priority=int(values["d71_recv_priority"]))
         self.d71.start()
         for name in FAULTS:
             value = values[f"fault.{name}"]
@@ -243,6 +244,9 @@ class SimCellNode(Node):
             KeyValue(key="status_bits", value=str(self.robot.status_bits())),
             KeyValue(key="joints_deg", value=str([round(math.degrees(v), 3) for v in q])),
         ]
+        scheduling = getattr(self.d71, "recv_scheduling", None)   # the Python emulator's
+        if scheduling is not None:
+            d71.values.append(KeyValue(key="recv_scheduling", value=scheduling))
         return d71
 
     def _publish_diagnostics(self) -> None:

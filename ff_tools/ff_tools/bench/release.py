@@ -52,8 +52,10 @@ POSE_RESOLUTION = 1e-4
 #: [s] a sample stamp converted to monotonic time twice (two clock offsets) matches within
 STAMP_MATCH = 5e-5
 #: sim_cell's Net F/T sender at SCHED_FIFO above bringup's PC nodes (10): the box never
-#: waits for the PC (sim_cell.netft_server.run_at_fifo)
+#: waits for the PC (sim_cell.scheduling.run_at_fifo)
 NETFT_FIFO = 11
+#: sim_cell's D71 receive task likewise: a real D71 reads its socket on its own CPU
+D71_FIFO = 11
 #: [s] a netft_node batch's older averages are stamped at most this long before its newest
 BATCH_SPAN = 0.1
 _HOLD_LOG = re.compile(r"release hold sent at monotonic ([0-9.]+) s")
@@ -348,7 +350,7 @@ def _stopped(t: np.ndarray, p: np.ndarray, i: int) -> float:
 
 
 def run(profile: str, pushes: int = 6, priority: str = "off",
-        netft_fifo: int = NETFT_FIFO) -> dict:
+        netft_fifo: int = NETFT_FIFO, d71_fifo: int = D71_FIFO) -> dict:
     """Start a cell on ``profile`` (with ff_control's sample trace), run ``pushes`` held
     pushes of the default loop (alternating +X, -X) and return each push's time line.
 
@@ -356,6 +358,8 @@ def run(profile: str, pushes: int = 6, priority: str = "off",
     gives ``fifo``; ``off``, the default, as compare_loops runs them). ``netft_fifo``:
     sim_cell's ``netft_sender_priority`` (SCHED_FIFO of the Net F/T emulator's sender; 0:
     normal, where it waits for a core behind the PC's processes as no real box does).
+    ``d71_fifo``: sim_cell's ``d71_recv_priority`` (the D71 emulator's receive task; 0:
+    normal, where a hold's Com 9 may wait in the socket for a core, as on no real D71).
     """
     from netft_node import trace as netft_node_trace
 
@@ -377,7 +381,8 @@ def run(profile: str, pushes: int = 6, priority: str = "off",
                               "NETFT_NODE_TRACE": str(netft_trace)},
                 ff_params={"sensor_timeout": 0.6},
                 sim_params={"d71_timing_file": str(loops.profile_file(profile)),
-                            "netft_sender_priority": int(netft_fifo)}).start()
+                            "netft_sender_priority": int(netft_fifo),
+                            "d71_recv_priority": int(d71_fifo)}).start()
     op, windows, samples, loads = None, [], [], [load_average()[0]]
     cpu_share: dict[str, float] = {}
     applied = {}
@@ -430,7 +435,7 @@ def run(profile: str, pushes: int = 6, priority: str = "off",
         rows.append(row)
     return {"profile": profile, "pushes": pushes, "load_average_1min": loads,
             "priority": str(setting), "priority_applied": applied,
-            "netft_sender_priority": int(netft_fifo),
+            "netft_sender_priority": int(netft_fifo), "d71_recv_priority": int(d71_fifo),
             "logs": str(log_dir), "scan_period": float(timing["scan_period"]),
             "hold_decel": float(timing["hold_decel"]), "let_go_drop_n": drop, "rows": rows,
             "netft_stream": stream_figures(bursts), "cpu_share_of_one_core": cpu_share,
@@ -456,7 +461,8 @@ def table(result: dict) -> str:
     head = (f"release time line, profile {result['profile']} (scan "
             f"{result['scan_period'] * 1e3:g} ms, hold_decel {result['hold_decel']:g} m/s^2), "
             f"{result['pushes']} pushes, priority {result.get('priority', 'off')}, Net F/T "
-            f"sender SCHED_FIFO {result.get('netft_sender_priority', 0)} (0: normal), load "
+            f"sender SCHED_FIFO {result.get('netft_sender_priority', 0)}, D71 receive task "
+            f"SCHED_FIFO {result.get('d71_recv_priority', 0)} (0: normal), load "
             f"average 1 min {min(loads):.2f}..{max(loads):.2f}; parts [ms] from the push end "
             "at the tool")
     cols = ("release_mm", "v_mm_s") + tuple(f"{p[0]}_ms" for p in PARTS + SENSOR_PARTS) + (
