@@ -41,7 +41,14 @@ from netft_node.calibration import Calibration, fetch_calibration
 from netft_node.cdr import row_stamps
 from netft_node.errors import CalibrationError, NetFTError, ParameterError
 from netft_node.kalman import WrenchKalman
-from netft_node.receiver import Decimator, NetFTReceiver, SoftwareTare, WakeMargin, WrenchBatch
+from netft_node.receiver import (
+    Decimator,
+    NetFTReceiver,
+    RawBatch,
+    SoftwareTare,
+    WakeMargin,
+    WrenchBatch,
+)
 
 NODE_NAME = "netft_node"
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
@@ -65,6 +72,7 @@ class NetFTNode(Node):
         self._phase = 0
         self._reset_kalman = False
         self._tare = SoftwareTare()
+        self._offset = self._offset_values = None   # the tare offset, and as floats
         self._stale = True
         self._stale_since = time.monotonic()
         self._ever_fresh = False
@@ -157,9 +165,38 @@ class NetFTNode(Node):
                                f"publishing every {factor} record(s)")
 
     # --- data (receiver thread) ----------------------------------------------------------
-    def on_batch(self, batch: WrenchBatch) -> None:
+    def on_raw_batch(self, batch: RawBatch) -> None:
         if not self.context.ok():
             return  # shutting down (SIGINT shuts the context before destroy_node runs)
+        try:
+            if ((batch.status_or & _ERROR_BITS and not self.p.publish_faulty)
+                    or self._kalman is not None or self._tare.active
+                    or (self._start_tare is not None and not self._start_tare_announced)):
+                self._on_batch(batch.decoded())   # records to drop, filter or tare: arrays
+                return
+            # The usual drain: the averages summed from the records' ints, no array.
+            stamp_ns = (time.time_ns() if self._system_clock
+                        else self.get_clock().now().nanoseconds)
+            decimator = self._decimator
+            averages = decimator.push_counts(batch.ints, batch.scale)
+            if averages:
+                offset = self._tare.offset
+                if offset is not self._offset:
+                    self._offset, self._offset_values = offset, offset.tolist()
+                values = self._offset_values
+                self._publish_rows(self._pub, [[a - o for a, o in zip(row, values, strict=True)]
+                                               for row in averages],
+                                   stamp_ns, decimator.factor)
+                self._published += len(averages)   # written by this thread only
+                if self._trace is not None:
+                    self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
+
+    def on_batch(self, batch: WrenchBatch) -> None:
+        if not self.context.ok():
+            return
         try:
             self._on_batch(batch)
         except _rclpy.RCLError:
@@ -194,9 +231,9 @@ class NetFTNode(Node):
                 kalman.reset()  # here, in the thread that runs the filter
         stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
         averaged = decimator.push(wrench)
-        period_ns = decimator.factor * 1e9 / self._rate if self._rate else 0.0
         if len(averaged):
-            self._publish_rows(self._pub, averaged - offset, stamp_ns, period_ns)
+            self._publish_rows(self._pub, (averaged - offset).tolist(), stamp_ns,
+                               decimator.factor)
             self._published += len(averaged)   # written by this thread only
             if self._trace is not None:
                 self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
@@ -206,7 +243,8 @@ class NetFTNode(Node):
             picks = np.flatnonzero((self._phase + np.arange(1, len(wrench) + 1)) % n == 0)
             self._phase = (self._phase + len(wrench)) % n
             if len(picks):
-                self._publish_rows(self._fpub, filtered[picks] - offset, stamp_ns, period_ns)
+                self._publish_rows(self._fpub, (filtered[picks] - offset).tolist(), stamp_ns,
+                                   n)
                 self._published_filtered += len(picks)
 
     def records_wanted(self) -> int:
@@ -215,12 +253,16 @@ class NetFTNode(Node):
         decimator = self._decimator      # an atomic read: no lock on this path
         return decimator.missing if decimator.factor > 1 else 0
 
-    def _publish_rows(self, pub, rows: np.ndarray, stamp_ns: int, period_ns: float) -> None:
+    def _publish_rows(self, pub, values: list[list[float]], stamp_ns: int, factor: int
+                      ) -> None:
+        """Publish m rows of six values, the newest stamped ``stamp_ns``, the older ones an
+        average (``factor`` records) apart before it."""
         pack = self._packer.pack
-        if len(rows) == 1:       # the usual batch: one average, stamped when it was read
-            pub.publish(pack(stamp_ns, rows[0].tolist()))
+        if len(values) == 1:       # the usual batch: one average, stamped when it was read
+            pub.publish(pack(stamp_ns, values[0]))
             return
-        for stamp, row in zip(row_stamps(stamp_ns, len(rows), period_ns), rows.tolist(),
+        period_ns = factor * 1e9 / self._rate if self._rate else 0.0
+        for stamp, row in zip(row_stamps(stamp_ns, len(values), period_ns), values,
                               strict=True):
             pub.publish(pack(stamp, row))
 

@@ -208,6 +208,43 @@ def decode_batch(data: bytes | bytearray | memoryview, count: int, scale: np.nda
             records["rdt_sequence"].astype(np.int64))
 
 
+# Larger drains (a backlog) go through numpy: a struct format per count is cached, and one
+# for thousands of records would be compiled for a single use.
+_INTS_MAX = 64
+_INTS: dict[int, struct.Struct] = {}
+#: Ints per record in :func:`record_ints`: rdt_sequence, status, then Fx, Fy, Fz, Tx, Ty, Tz.
+RECORD_INTS = 8
+
+
+def record_ints(data: bytes | bytearray | memoryview, count: int) -> tuple[int, ...]:
+    """The first ``count`` records as one flat tuple of ints, :data:`RECORD_INTS` a record:
+    rdt_sequence, status, then the six counts (ft_sequence is left out).
+
+    The receiver's usual drain of a few tens of records in one ``struct`` call: sequence
+    tracking, the status OR and the averages then run on these ints (``values[0::8]`` are
+    the sequence numbers, ``values[1::8]`` the status words, ``values[2 + j::8]`` axis j),
+    where numpy would take some ten array operations. The same values as
+    :func:`decode_batch`'s before scaling.
+
+    Raises:
+        RdtProtocolError: ``data`` holds fewer than ``count`` records, or ``count`` < 0.
+    """
+    have = len(data) // RECORD_SIZE
+    if not 0 <= count <= have:
+        raise RdtProtocolError(
+            f"{count} records asked from {len(data)} bytes ({have} whole records)")
+    if count > _INTS_MAX:
+        records = np.frombuffer(data, dtype=RECORD_DTYPE, count=count)
+        flat = np.empty((count, RECORD_INTS), dtype=np.int64)
+        flat[:, 0], flat[:, 1] = records["rdt_sequence"], records["status"]
+        flat[:, 2:] = records["counts"]
+        return tuple(flat.ravel().tolist())
+    ints = _INTS.get(count)
+    if ints is None:
+        ints = _INTS[count] = struct.Struct(">" + "I4xI6i" * count)
+    return ints.unpack_from(data)
+
+
 def encode_records(rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.ndarray,
                    counts: np.ndarray) -> bytes:
     """Encode n records at once into ``n * RECORD_SIZE`` bytes.
@@ -337,6 +374,25 @@ class SequenceTracker:
     def highest(self) -> int | None:
         """The highest sequence seen (mod 2^32), None before the first record."""
         return None if self._last is None else self._last & 0xFFFFFFFF
+
+    def continues(self, sequences: tuple[int, ...]) -> bool:
+        """Count a batch that continues the stream without a gap and return True; False
+        (nothing counted) for any other batch, which then goes to :meth:`update`.
+
+        The receiver's usual drain, on the Python ints of :func:`record_ints`:
+        the same test and the same counts as :meth:`update`'s own shortcut.
+        """
+        last, n = self._last, len(sequences)
+        if self._old is not None or last is None or not n:
+            return False
+        first = sequences[0]
+        if first != (last + 1) & 0xFFFFFFFF or sequences[-1] - first != n - 1:
+            return False
+        if n >= 3 and sequences != tuple(range(first, first + n)):
+            return False
+        self.received += n
+        self._last = last + n
+        return True
 
     def update(self, sequences: np.ndarray) -> None:
         """Account for a batch of received sequence numbers, in arrival order."""

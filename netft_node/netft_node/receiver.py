@@ -3,9 +3,12 @@
 :class:`NetFTReceiver` owns a connected, non-blocking UDP socket with a large receive
 buffer. Its thread obtains the calibration (retrying with back-off), requests an endless
 stream, and then drains every datagram waiting in the socket into one preallocated buffer
-(a ``recvmmsg``-style loop of ``recv_into``), decodes all records at once with numpy and
-hands the batch, already in N and N·m, to a :class:`ReceiverListener`. No Python object per
-record exists on this path. When no record arrives for ``receive_timeout`` (steady clock)
+(a ``recvmmsg``-style loop of ``recv_into``), reads all records' fields as ints in one
+``struct`` call (sequence tracking and the status OR on them) and hands the batch to a
+:class:`ReceiverListener`: as a :class:`RawBatch` to one with ``on_raw_batch`` (the node:
+its averages summed straight from the ints by :meth:`Decimator.push_counts`, no array on
+the usual drain), else decoded with numpy in N and N·m (:class:`WrenchBatch`). When no
+record arrives for ``receive_timeout`` (steady clock)
 the data is stale: the listener is told and the stream is requested again with a doubling
 back-off until records flow again.
 """
@@ -16,14 +19,16 @@ import contextlib
 import ctypes
 import fcntl
 import logging
+import operator
 import select
 import socket
 import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from functools import reduce
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -38,6 +43,7 @@ DEFAULT_RCVBUF = 4 * 1024 * 1024  # [bytes] asked for; the kernel caps it (rmem_
 _PR_SET_NAME = 15   # prctl option (linux/prctl.h)
 _SIOCGSTAMPNS = 0x8907  # ioctl: receive time of the last datagram read (linux/sockios.h)
 _SHORT_SLEEP = 0.01  # [s] batching sleeps up to this use time.sleep, longer ones the stop Event
+_STAMP = struct.Struct("@qq")  # struct timespec
 
 
 def last_arrival_ns(sock: socket.socket) -> int:
@@ -47,10 +53,13 @@ def last_arrival_ns(sock: socket.socket) -> int:
     datagrams before it have none. Returns 0 when there is none or the ioctl is refused.
     """
     try:
-        sec, nsec = struct.unpack("@qq", fcntl.ioctl(sock.fileno(), _SIOCGSTAMPNS, bytes(16)))
+        sec, nsec = _STAMP.unpack(fcntl.ioctl(sock.fileno(), _SIOCGSTAMPNS, _NO_STAMP))
     except OSError:
         return 0
     return sec * 1_000_000_000 + nsec
+
+
+_NO_STAMP = bytes(_STAMP.size)
 
 
 def _name_os_thread(name: str) -> None:
@@ -88,6 +97,47 @@ class WrenchBatch(NamedTuple):
     arrival_ns: int = 0
 
 
+class RawBatch(NamedTuple):
+    """Records received together, still in the receiver's buffer: what a listener with an
+    ``on_raw_batch`` method gets instead of a :class:`WrenchBatch`.
+
+    The usual drain then costs no array at all: its records as ints from one ``struct``
+    call (:func:`netft_node.rdt.record_ints`), which :meth:`Decimator.push_counts` sums
+    into averages directly. ``data`` is valid only during the call (the buffer is reused);
+    :meth:`decoded` gives the arrays of the general path.
+
+    Attributes:
+        data: the receive buffer; the records are its first ``count * RECORD_SIZE`` bytes.
+        count: number of records.
+        ints: ``rdt.record_ints`` of them (rdt_sequence, status, six counts a record).
+        scale: (6,) SI units per count (N, N·m).
+        t_receive, status_or, arrival_ns: as in :class:`WrenchBatch`.
+    """
+
+    data: bytearray
+    count: int
+    ints: tuple[int, ...]
+    scale: np.ndarray
+    t_receive: float
+    status_or: int
+    arrival_ns: int = 0
+
+    @property
+    def rdt_sequence(self) -> tuple[int, ...]:
+        return self.ints[0::rdt.RECORD_INTS]
+
+    @property
+    def status(self) -> tuple[int, ...]:
+        return self.ints[1::rdt.RECORD_INTS]
+
+    def decoded(self) -> WrenchBatch:
+        """The same records as a :class:`WrenchBatch` (:func:`netft_node.rdt.decode_batch`:
+        new arrays, valid after the call)."""
+        wrench, status, seq = rdt.decode_batch(self.data, self.count, self.scale)
+        return WrenchBatch(wrench, status, seq, self.t_receive, self.status_or,
+                           self.arrival_ns)
+
+
 class ReceiverListener(Protocol):
     """What the receiver thread calls (from its own thread)."""
 
@@ -99,6 +149,7 @@ class ReceiverListener(Protocol):
 
     def on_calibration(self, calibration: Calibration | None, error: str | None) -> None: ...
 
+    # Optional: ``on_raw_batch(batch: RawBatch)``, called instead of ``on_batch``.
     # Optional: ``records_wanted() -> int``, how many more records the listener needs for
     # its next output (e.g. the rest of a decimated average), 0 for "no preference". With
     # ``NetFTReceiver.record_rate`` set, the receiver then sleeps until they are due (plus
@@ -180,6 +231,8 @@ class NetFTReceiver:
         self._thread: threading.Thread | None = None
         self._buf = bytearray(max_batch_records * rdt.RECORD_SIZE + rdt.MAX_DATAGRAM_SIZE + 1)
         self._view = memoryview(self._buf)
+        self._on_raw = getattr(listener, "on_raw_batch", None)
+        self._records_wanted = getattr(listener, "records_wanted", None)
         self._scale: np.ndarray | None = None
         self.record_rate = 0.0      # [Hz] nominal; set by the owner once calibrated
         self.stamp_arrivals = False  # hand the kernel's arrival times on in each batch
@@ -207,8 +260,7 @@ class NetFTReceiver:
         # lead): bytes held, and the records the listener wanted when the wait began.
         self._held = 0
         self._hold_for = 0
-        self._rate_window: deque[tuple[float, int]] = deque()
-        self._rate_sum = 0          # records in the window after its first entry
+        self._rate = RecordRate()
         self._bad_log_time = -1e9
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -392,7 +444,7 @@ class NetFTReceiver:
                 # what the listener needs next (e.g. a whole average), at least the interval,
                 # then read without polling (one wake-up per batch, not two). An empty read
                 # after the sleep goes back to blocking in poll.
-                wanted = self._wanted() if n else 0
+                wanted = self._wanted() if n and self._records_wanted is not None else 0
                 if wanted and self.record_rate > 0:
                     expected = wanted
                     rest = self._sleep_before(wanted, check) if self.leads() else None
@@ -422,11 +474,12 @@ class NetFTReceiver:
         records than that stay in the buffer, read but not decoded nor delivered, and are
         delivered with the one that completes them.
         """
-        buf_end = len(self._buf) - (rdt.MAX_DATAGRAM_SIZE + 1)
+        record, most = rdt.RECORD_SIZE, rdt.MAX_DATAGRAM_SIZE
+        buf_end = len(self._buf) - (most + 1)
         view, sock = self._view, self.sock
         off = start = self._held
         datagrams = bad = refused = 0
-        limit = rdt.MAX_DATAGRAM_SIZE + 1
+        limit = most + 1
         last_bad = ""
         while off <= buf_end:
             try:
@@ -440,7 +493,7 @@ class NetFTReceiver:
                 _log.warning("RDT receive failed: %s", err)
                 break
             datagrams += 1
-            if size < rdt.RECORD_SIZE or size > rdt.MAX_DATAGRAM_SIZE or size % rdt.RECORD_SIZE:
+            if size % record or not size or size > most:   # not whole records, or too many
                 bad += 1
                 try:
                     rdt.check_datagram_size(size)
@@ -448,36 +501,39 @@ class NetFTReceiver:
                     last_bad = str(err)
                 continue
             off += size
-        n = off // rdt.RECORD_SIZE
-        read = (off - start) // rdt.RECORD_SIZE
+        n = off // record
+        read = (off - start) // record
         if bad:
             self._log_bad(last_bad, bad)
+        if datagrams or refused:
+            self._count_datagrams(datagrams, bad, refused, last_bad)
         if n and n < self._hold_for and off <= buf_end:
             self._held = off
-            if datagrams or refused:
-                with self._stats_lock:
-                    self._count_datagrams(datagrams, bad, refused, last_bad)
             return read
         if not n:
-            if datagrams or refused:
-                with self._stats_lock:
-                    self._count_datagrams(datagrams, bad, refused, last_bad)
             return 0
         held_for = self._hold_for
         held_due = self._hold_due_ns if held_for and n >= held_for else 0
         self._held = self._hold_for = 0
-        wrench, status, seq = rdt.decode_batch(self._buf, n, self._scale)
-        self._tracker.update(seq)
-        worst = int(np.bitwise_or.reduce(status))
-        with self._stats_lock:   # one acquisition per drain
-            s = self._count_datagrams(datagrams, bad, refused, last_bad)
-            s.records += n
-            s.last_status = int(status[-1])
-            s.worst_status |= worst
-            s.rate = self._update_rate(t_receive, n)
+        # One struct call for the whole drain, as Python ints: the usual drain's
+        # bookkeeping (and, for a listener that takes them, its averages) without an array.
+        ints = rdt.record_ints(self._buf, n)
+        seq, status = ints[0::rdt.RECORD_INTS], ints[1::rdt.RECORD_INTS]
+        if not self._tracker.continues(seq):
+            self._tracker.update(np.array(seq, dtype=np.int64))
+        worst = reduce(operator.or_, status) if any(status) else 0
+        s = self._stats   # counters written by this thread only (see stats())
+        s.records += n
+        s.last_status = status[-1]
+        if worst:
+            with self._stats_lock:   # reset_worst_status() reads and clears it
+                s.worst_status |= worst
+        rate = self._rate
+        if t_receive >= rate.next_mark:
+            s.rate = rate.mark(t_receive, s.records)
         arrival = last_arrival_ns(sock) if self.stamp_arrivals or self.anchor_wakes else 0
         self._arrival_ns = arrival if self.anchor_wakes else 0
-        self._last_sequence = int(seq[-1])
+        self._last_sequence = seq[-1]
         if arrival and self.leads():
             if held_due:
                 # The stamp is the last datagram's: the wanted record's own when it was read
@@ -487,23 +543,25 @@ class NetFTReceiver:
                 if n == held_for or late <= self.lateness.seconds:
                     self.lateness.observe(late)
             self.schedule.observe(self._last_sequence, arrival, self.record_rate)
-        self._listener.on_batch(WrenchBatch(wrench, status, seq, t_receive, worst,
-                                            arrival if self.stamp_arrivals else 0))
+        batch = RawBatch(self._buf, n, ints, self._scale, t_receive, worst,
+                         arrival if self.stamp_arrivals else 0)
+        if self._on_raw is not None:
+            self._on_raw(batch)
+        else:
+            self._listener.on_batch(batch.decoded())
         return read
 
     def _count_datagrams(self, datagrams: int, bad: int, refused: int, last_bad: str
-                         ) -> ReceiverStats:
-        # Caller holds _stats_lock.
+                         ) -> None:
         s = self._stats
         s.datagrams += datagrams
         s.bad_datagrams += bad
         s.refused += refused
         if last_bad:
             s.last_bad = last_bad
-        return s
 
     def _wanted(self) -> int:
-        wanted = getattr(self._listener, "records_wanted", None)
+        wanted = self._records_wanted
         return int(wanted()) if wanted is not None else 0
 
     def leads(self) -> bool:
@@ -539,24 +597,12 @@ class NetFTReceiver:
         # wake-up, and the margin past the record is not used.
         if not planned_lead:
             self.margin.observe(early, self.record_rate)
-        with self._stats_lock:
-            self._stats.due_wakes += 1
-            if planned_lead:
-                self._stats.lead_wakes += 1
-            else:
-                self._stats.early_wakes += early
-
-    def _update_rate(self, t: float, n: int) -> float:
-        """Records per second over the last second of drains (O(1) per drain)."""
-        window = self._rate_window
-        if window:
-            self._rate_sum += n       # the first entry's records precede the span
-        window.append((t, n))
-        while len(window) > 2 and t - window[0][0] > 1.0:
-            window.popleft()
-            self._rate_sum -= window[0][1]
-        span = t - window[0][0]
-        return self._rate_sum / span if span > 0 else 0.0
+        s = self._stats
+        s.due_wakes += 1
+        if planned_lead:
+            s.lead_wakes += 1
+        else:
+            s.early_wakes += early
 
     def _log_bad(self, why: str, count: int) -> None:
         now = self._clock()
@@ -570,6 +616,35 @@ class NetFTReceiver:
         with self._stats_lock:
             worst, self._stats.worst_status = self._stats.worst_status, 0
         return worst
+
+
+class RecordRate:
+    """Records per second over about the last second, from the receiver's record counter.
+
+    The receiver marks (time, records so far) at most every ``step`` [s], one comparison a
+    drain in between; the rate is the records since the oldest of the last ``marks`` marks
+    over the time since it, so it spans ``(marks - 1) * step`` to ``marks * step`` [s].
+
+    Args:
+        step: least time between two marks [s].
+        marks: marks kept (>= 2).
+    """
+
+    def __init__(self, step: float = 0.1, marks: int = 11) -> None:
+        if step <= 0 or marks < 2:
+            raise ValueError(f"bad record rate window: step {step} s, {marks} marks")
+        self.step = step
+        self._marks: deque[tuple[float, int]] = deque(maxlen=marks)
+        self.next_mark = -float("inf")   # [s] the receiver calls mark() from then on
+
+    def mark(self, t: float, records: int) -> float:
+        """Record ``records`` (a running total) at time ``t`` [s]; return the rate [Hz]
+        (0 until two marks span some time)."""
+        marks = self._marks
+        marks.append((t, records))
+        self.next_mark = t + self.step
+        t0, r0 = marks[0]
+        return (records - r0) / (t - t0) if t > t0 else 0.0
 
 
 def sleep_for_records(wanted: int, margin_records: float, record_rate: float,
@@ -739,20 +814,29 @@ class WakeMargin:
 class Decimator:
     """Average every ``factor`` consecutive rows of (n, 6) batches (factor 1: pass-through).
 
-    The open average's rows wait in a preallocated (factor, 6) buffer: a batch costs a copy
-    and a sum per completed average, no concatenation of the rest with the new rows.
+    The open average is kept as its six running sums (Python floats, its rows added in
+    order), so a batch costs no array: :meth:`push_counts` adds ``counts * scale`` straight
+    from the ints of :func:`netft_node.rdt.record_ints`, :meth:`push` the rows of an array,
+    and the two may follow each other. Either way an average is the sum of its rows in
+    order, divided by ``factor``: to the bit the float64 of ``rows.sum(axis=0) / factor``
+    (numpy sums a (n, 6) array row by row), whatever the batching.
+
+    Args:
+        factor: rows per average (>= 1).
     """
 
     def __init__(self, factor: int) -> None:
         if factor < 1:
             raise ValueError(f"decimation factor {factor} must be >= 1")
         self.factor = factor
-        self._open = np.empty((factor, 6))
-        self._count = 0   # rows of the open average in _open[:_count]
+        self._sums = _NO_SUMS   # running sums of the open average, one per axis
+        self._count = 0         # rows in them
+        self._scale: np.ndarray | None = None
+        self._muls: list = []   # the scale's float multiplications, per axis
 
     def clear(self) -> None:
         """Drop a partial average (after stale data: never mix old and new records)."""
-        self._count = 0
+        self._sums, self._count = _NO_SUMS, 0
 
     @property
     def missing(self) -> int:
@@ -760,35 +844,45 @@ class Decimator:
         return self.factor - self._count
 
     def push(self, rows: np.ndarray) -> np.ndarray:
-        """Return the (m, 6) averages completed by ``rows``."""
-        f = self.factor
-        if f == 1:
+        """Return the (m, 6) averages completed by ``rows`` (n, 6) [any unit]."""
+        if self.factor == 1:
             return rows
-        have, n = self._count, len(rows)
-        if n == f and not have:
-            # The usual batch (the receiver waits for a whole average): the same sum as
-            # below, without the copy through the open buffer.
-            out = rows.sum(axis=0, keepdims=True)
-            out /= f
-            return out
-        if have + n < f:
-            self._open[have:have + n] = rows
-            self._count = have + n
-            return _NO_ROWS
-        head = f - have                    # rows that complete the open average
-        more = (n - head) // f             # further whole averages inside the batch
-        used = head + more * f
-        out = np.empty((1 + more, 6))
-        self._open[have:] = rows[:head]
-        self._open.sum(axis=0, out=out[0])
-        if more:
-            rows[head:used].reshape(more, f, 6).sum(axis=1, out=out[1:])
-        out /= f
-        self._count = n - used
-        self._open[:self._count] = rows[used:]
+        columns = rows.T.tolist()
+        out = self._add(len(rows), lambda j, a, b: columns[j][a:b])
+        return np.array(out).reshape(-1, 6)
+
+    def push_counts(self, ints: tuple[int, ...], scale: np.ndarray) -> list[list[float]]:
+        """Return the averages completed by records given as ``rdt.record_ints`` (six
+        lists of floats each), their counts times ``scale`` ((6,) units per count)."""
+        if scale is not self._scale:
+            self._scale, self._muls = scale, [float(x).__mul__ for x in scale]
+        muls, step = self._muls, rdt.RECORD_INTS
+        n = len(ints) // step
+        if self.factor == 1:
+            return [[mul(c) for mul, c in zip(muls, ints[k + 2:k + step], strict=True)]
+                    for k in range(0, n * step, step)]
+        return self._add(n, lambda j, a, b: map(muls[j], ints[a * step + 2 + j:b * step:step]))
+
+    def _add(self, n: int, column: Callable[[int, int, int], Iterable[float]]
+             ) -> list[list[float]]:
+        # column(j, a, b): axis j of rows a .. b - 1, in order.
+        f, have, sums = self.factor, self._count, self._sums
+        out = []
+        a = 0
+        while a < n:
+            b = min(n, a + f - have)
+            sums = [reduce(operator.add, column(j, a, b), sums[j]) for j in range(6)]
+            have += b - a
+            a = b
+            if have == f:
+                out.append([x / f for x in sums])
+                sums, have = _NO_SUMS, 0
+        self._sums, self._count = sums, have
         return out
 
 
+# -0.0 + x is x for every float x (also -0.0): the first row's values, as numpy's sum starts.
+_NO_SUMS = [-0.0] * 6
 _NO_ROWS = np.empty((0, 6))
 _NO_ROWS.flags.writeable = False
 
@@ -804,6 +898,11 @@ class SoftwareTare:
         self._count = 0
         self._done = threading.Event()
         self._done.set()
+
+    @property
+    def active(self) -> bool:
+        """A tare is being taken (rows offered to :meth:`feed` are used); a lock-free read."""
+        return bool(self._want)
 
     def request(self, samples: int) -> threading.Event:
         """Start averaging the next ``samples`` rows; the event is set when the tare is taken.
