@@ -796,10 +796,12 @@ def main(args: list[str] | None = None) -> int:
     def loop_failed(err: Exception) -> None:
         # Named and loud, never a silent thread: the main loop sees the flag and the bridge
         # stops (exit code 1), as it does when a callback on its executor raises.
+        # Called on the failed thread itself: bridge-loop or bridge-hold (REVIEW H1).
+        name = threading.current_thread().name
         failed.append(repr(err))
-        print(f"kawasaki_bridge: the bridge-loop thread failed: stopping\n"
+        print(f"kawasaki_bridge: the {name} thread failed: stopping\n"
               f"{traceback.format_exc()}", file=sys.stderr, flush=True)
-        signals.received = "bridge-loop thread failed"
+        signals.received = f"{name} thread failed"
 
     executor = MultiThreadedExecutor(num_threads=4)
     try:
