@@ -36,6 +36,7 @@ from ff_tools import priority as prio
 
 log = logging.getLogger(__name__)
 _PR_SET_PDEATHSIG = 1
+_SIG_DFL = None   # signal(2)'s SIG_DFL, a null handler
 KILL_WAIT = 10.0        # [s] a SIGKILLed child is reaped within this, or is named as stuck
 DUMP_WAIT = 2.0         # [s] longest wait for a child's stack dump before its SIGKILL
 DUMP_LINES = 400        # at most this many lines of a dump are repeated in our own log
@@ -158,12 +159,20 @@ class ChildSpec:
 
 
 def _die_with_parent() -> None:
-    # Runs in the child between fork and exec: ask for SIGTERM when the supervisor dies.
+    # Runs in the child between fork and exec: ask for SIGTERM when the supervisor dies, and
+    # start with the stop signals at their defaults. A supervisor started from a
+    # non-interactive shell's `cmd &` has SIGINT ignored, exec keeps an ignored signal, and
+    # Python then never installs its KeyboardInterrupt: the child would sit out the SIGINT
+    # of every stop until the SIGTERM (signal() and sigprocmask() are safe after a fork).
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        libc.signal.argtypes, libc.signal.restype = (ctypes.c_int, ctypes.c_void_p), None
+        for sig in _STOP_SIGNALS:
+            libc.signal(sig, _SIG_DFL)
     except (OSError, AttributeError):
         pass
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
 
 
 def describe_exit(returncode: int | None) -> str:

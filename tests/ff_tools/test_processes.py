@@ -190,6 +190,30 @@ def test_an_exception_raised_inside_poll_does_not_slow_the_stop_of_a_running_chi
     assert "KeyboardInterrupt" in child.output()
 
 
+def test_a_child_stops_on_sigint_though_the_supervisor_was_started_with_it_ignored(tmp_path):
+    # A non-interactive shell's `bringup &` starts it with SIGINT ignored; exec keeps that,
+    # and a plain Python child then never raises KeyboardInterrupt: each stop waited out the
+    # SIGINT's timeout. The child starts with the stop signals at their defaults.
+    spec = ChildSpec("sleeper", [sys.executable, "-c", "import time\nprint('up', flush=True)\n"
+                                 "time.sleep(60)"], "up")
+    child = Child(spec, tmp_path)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        child.start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    try:
+        child.wait_ready(20.0)
+        with open(f"/proc/{child.pid}/status") as status:
+            ignored = int(next(ln for ln in status if ln.startswith("SigIgn:")).split()[1], 16)
+        assert not ignored & (1 << (signal.SIGINT - 1)), "the child inherited SIGINT ignored"
+        assert _stop_in_thread(child, 10.0) == [-signal.SIGINT]
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGKILL)
+    assert "KeyboardInterrupt" in child.output()
+
+
 def test_a_deferred_stop_raises_at_the_supervisors_wait_not_in_the_handler(tmp_path):
     never = ChildSpec("never", [sys.executable, "-c", "import time\ntime.sleep(60)"], "ready")
     supervisor = Supervisor([never], tmp_path)
