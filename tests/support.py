@@ -19,6 +19,36 @@ from ff_tools.paths import CELL_YAML, CONFIG, LOOPBACK_PROFILE, ROOT  # noqa: F4
 from ff_tools.processes import spawn, wait_until  # noqa: F401
 
 
+def fifo_permitted() -> bool:
+    """Whether this process may put a thread on SCHED_FIFO (tried on a helper thread)."""
+    result = []
+
+    def probe():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except OSError:
+            result.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return result[0]
+
+
+def assert_at_fifo_or_refused(tid: int, scheduling: str, priority: int) -> None:
+    """Thread ``tid`` runs at SCHED_FIFO ``priority`` as ``scheduling`` (a ``run_at_fifo``
+    answer) says, or, where this process may not, at normal priority saying it was refused
+    (read back from the kernel)."""
+    if fifo_permitted():
+        assert scheduling == f"SCHED_FIFO {priority}", scheduling
+        assert os.sched_getscheduler(tid) == os.SCHED_FIFO
+        assert os.sched_getparam(tid).sched_priority == priority
+    else:
+        assert scheduling.startswith(f"normal (SCHED_FIFO {priority} refused"), scheduling
+        assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+
+
 def socket_inodes(pid: int) -> set[str]:
     """Return the inodes of the sockets the process holds open (from /proc/<pid>/fd), as
     they stand in the inode column of /proc/<pid>/net/{tcp,udp,tcp6,udp6}."""

@@ -18,7 +18,7 @@ from sim_cell.d71_config import D71Config, validate_parameters
 from sim_cell.d71_server import D71Emulator
 from sim_cell.errors import SimCellError
 from sim_cell.robot import SimRobot
-from support import wait_until
+from support import assert_at_fifo_or_refused, wait_until
 
 HOME = np.radians([0.0, 20.0, -70.0, 0.0, -90.0, 0.0])
 
@@ -551,23 +551,6 @@ def test_a_command_taken_at_its_pc_scan_is_checked_then_not_at_the_check_tasks_p
         emu.stop()
 
 
-def _fifo_permitted() -> bool:
-    """Whether this process may put a thread on SCHED_FIFO (tried on a helper thread)."""
-    result = []
-
-    def probe():
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            result.append(True)
-        except OSError:
-            result.append(False)
-
-    t = threading.Thread(target=probe)
-    t.start()
-    t.join()
-    return result[0]
-
-
 def _recv_thread_ids() -> list[int]:
     return [t.native_id for t in threading.enumerate() if t.name == "d71-recv" and t.is_alive()]
 
@@ -591,13 +574,8 @@ def test_the_receive_task_runs_at_its_fifo_priority_or_says_why_not(priority):
         if priority == 0:
             assert got == "normal"
             assert os.sched_getscheduler(tid) == os.SCHED_OTHER
-        elif _fifo_permitted():
-            assert got == "SCHED_FIFO 3"
-            assert os.sched_getscheduler(tid) == os.SCHED_FIFO
-            assert os.sched_getparam(tid).sched_priority == 3
         else:
-            assert got.startswith("normal (SCHED_FIFO 3 refused"), got
-            assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+            assert_at_fifo_or_refused(tid, got, 3)
         for t in emu._threads:      # accept, tick and check tasks: normal
             assert os.sched_getscheduler(t.native_id) == os.SCHED_OTHER
         assert os.sched_getscheduler(0) == os.SCHED_OTHER

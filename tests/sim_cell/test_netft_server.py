@@ -17,7 +17,7 @@ from sim_cell.errors import ParameterError
 from sim_cell.netft_box import STATUS_SATURATED
 from sim_cell.netft_params import validate_sensor_parameter
 from sim_cell.netft_server import NetFTEmulator
-from support import wait_until
+from support import assert_at_fifo_or_refused, wait_until
 
 WRENCH = np.array([1.5, -2.25, 10.0, 0.125, -0.5, 0.75])
 
@@ -291,35 +291,12 @@ def test_a_started_emulator_stops_with_both_its_threads_ended(emulator):
     assert not em._thread.is_alive() and not em._http_thread.is_alive()
 
 
-def _fifo_permitted() -> bool:
-    """Whether this process may put a thread on SCHED_FIFO (tried on a helper thread)."""
-    result = []
-
-    def probe():
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            result.append(True)
-        except OSError:
-            result.append(False)
-
-    t = threading.Thread(target=probe)
-    t.start()
-    t.join()
-    return result[0]
-
-
 def test_the_sender_thread_runs_at_its_fifo_priority_or_says_why_not(emulator):
     em = emulator(sender_priority=3)
     wait_until(lambda: em.stats()["sender_scheduling"] != "not started", 2.0)
     tid = em._thread.native_id
     got = em.stats()["sender_scheduling"]
-    if _fifo_permitted():
-        assert got == "SCHED_FIFO 3"
-        assert os.sched_getscheduler(tid) == os.SCHED_FIFO
-        assert os.sched_getparam(tid).sched_priority == 3
-    else:
-        assert got.startswith("normal (SCHED_FIFO 3 refused"), got
-        assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+    assert_at_fifo_or_refused(tid, got, 3)
     # the caller's threads keep their own scheduling
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
     plain = emulator()
