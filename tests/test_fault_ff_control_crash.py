@@ -2,7 +2,8 @@
 
 The real cell (sim_cell, bridge, netft_node, ff_control as processes). ff_control runs with
 the test hook ``FF_CONTROL_FAULT=move_response:N``: handling the N-th move's goal response
-raises inside its executor, as rclpy's action client once did (issue 17.2). The simulated
+raises on ff_control's Move response thread, as rclpy's action client once did in the
+executor (issue 17.2); the executor's spin then raises it. The simulated
 D71's wire log must show a hold (Com 9) after the last motion command, ff_control must exit
 with code 3 and name the exception, and no motion command may reach the D71 after the hold.
 """
@@ -54,8 +55,9 @@ def test_a_crash_in_the_goal_path_holds_and_exits_3(crashing_cell):
     finally:
         op.close()
     assert code == 3, out
-    assert "ff_control crashed: RuntimeError: goal thread died" in out or \
-        "ff_control crashed: InjectedFault" in out, out
+    # Raised on the Move client's thread, out of the executor's spin (node.ControlNode.fail).
+    assert ("ff_control crashed: RuntimeError: the Move response thread died: "
+            "InjectedFault") in out, out
     assert "emergency hold at once: hold sent on /kawasaki/hold: ok" in out, out
     time.sleep(0.5)             # the wire log is flushed by the emulator as it goes
     motion = cell.commands(since=t_start)

@@ -1,32 +1,33 @@
 """The goal runner's ``Mover`` over the bridge: /kawasaki/move, /kawasaki/hold, the loop.
 
-A Move goal is sent on the calling thread (the goal thread), and every response is handled
-on the executor's thread. The Move action is spoken over its goal and result services alone
-(``action_client.GoalResultClient``): the bridge's status arrays and feedback are never
-converted. rclpy's ``Client.call_async`` registers a request's future under the lock its
-response handling takes, so the two threads never see each other half-done (the race of
-rclpy#1123). The increment does not wait for an executor wake-up.
+A Move goal is sent on the calling thread (the goal thread); its goal and result responses
+are taken on the Move client's own thread (:class:`ff_control.move_client.MoveClient`), which
+completes the increment's :class:`~ff_control.mover.MoveCall` and so wakes the goal thread
+directly: no executor sits between the bridge's result and the next refill. The Move action
+is spoken over its goal and result services alone: the bridge's status arrays and feedback
+are never converted. The hold and the controller-side loop are plain service calls whose
+responses the executor handles.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-from functools import partial
+from collections.abc import Callable
 
 import numpy as np
-from action_msgs.msg import GoalStatus
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ff_control.action_client import GoalResultClient
 from ff_control.loop import MODE_POSITION
-from ff_control.mover import MoveCall, MoveResult
+from ff_control.move_client import MoveClient
+from ff_control.mover import MoveCall
 from ff_interfaces.action import Move
 from ff_interfaces.srv import ControllerLoop
 
-#: Test hook: ``FF_CONTROL_FAULT=move_response:N`` raises inside the executor's handling of
-#: the N-th move's goal response, as rclpy's own action client once did (issue 17.2).
+#: Test hook: ``FF_CONTROL_FAULT=move_response:N`` raises inside the handling of the N-th
+#: move's goal response (on the Move client's thread), as rclpy's own action client once did
+#: in the executor (issue 17.2).
 FAULT_ENV = "FF_CONTROL_FAULT"
 
 
@@ -37,18 +38,29 @@ class InjectedFault(RuntimeError):
 class BridgeMover:
     """The runner's :class:`~ff_control.goal_runner.Mover` over the bridge's interfaces.
 
-    Move goals and holds go straight out from the calling thread (rclpy's
-    ``Client.call_async`` is locked); responses are handled on the executor's thread.
+    Move goals and holds go straight out from the calling thread; Move responses are handled
+    on the Move client's thread, the hold's and the loop's on the executor's.
+
+    Args:
+        node: the node the clients belong to.
+        on_error: called once with the exception that ended the Move client's thread (see
+            :class:`~ff_control.move_client.MoveClient`).
     """
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node,
+                 on_error: Callable[[BaseException], None] | None = None) -> None:
         self._node = node
         self._log = node.get_logger()
-        self._move = GoalResultClient(node, Move, "/kawasaki/move")
-        self._hold = node.create_client(Trigger, "/kawasaki/hold")
-        self._loop = node.create_client(ControllerLoop, "/kawasaki/controller_loop")
         self.responses = 0
         self._fault_at = _fault_count("move_response")
+        self._move = MoveClient(node, Move, "/kawasaki/move",
+                                on_goal_response=self._on_goal_response, on_error=on_error)
+        self._hold = node.create_client(Trigger, "/kawasaki/hold")
+        self._loop = node.create_client(ControllerLoop, "/kawasaki/controller_loop")
+
+    @property
+    def move_client(self) -> MoveClient:
+        return self._move
 
     def move_ready(self) -> bool:
         return self._move.server_is_ready()
@@ -61,37 +73,18 @@ class BridgeMover:
         goal.kind = int(kind)
         goal.target = [float(v) for v in target]
         goal.timeout = float(timeout)
-        call = MoveCall()
-        goal_id, future = self._move.send_goal_async(goal)
-        future.add_done_callback(partial(self._on_goal, call, goal_id))
-        return call
+        return self._move.send(goal)
 
-    def _on_goal(self, call: MoveCall, goal_id, future) -> None:
+    def _on_goal_response(self) -> None:
         self.responses += 1
         if self._fault_at and self.responses >= self._fault_at:
             raise InjectedFault(f"{FAULT_ENV}=move_response:{self._fault_at}: injected fault "
                                 f"in the response of move #{self.responses}")
-        if future.exception() is not None:
-            call.done(error=repr(future.exception()))
-            return
-        if not future.result().accepted:
-            call.done(error="the bridge rejected the move goal")
-            return
-        call.accepted()
-        self._move.get_result_async(goal_id).add_done_callback(partial(self._on_result, call))
 
-    @staticmethod
-    def _on_result(call: MoveCall, future) -> None:
-        if future.exception() is not None:
-            call.done(error=repr(future.exception()))
-            return
-        response = future.result()
-        if response.status == GoalStatus.STATUS_UNKNOWN:
-            call.done(error="the bridge no longer knew the move goal (its result expired "
-                      "before it was asked for)")
-            return
-        r = response.result
-        call.done(MoveResult(bool(r.success), int(r.reply_code), r.message))
+    def close(self) -> bool:
+        """End the Move client's thread (calls in flight end with an error); True if it
+        ended within its budget."""
+        return self._move.close()
 
     def hold(self, why: str) -> None:
         if not self._hold.service_is_ready():

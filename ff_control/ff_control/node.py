@@ -87,14 +87,16 @@ class ControlNode(Node):
         self.config = params.validate({k: _value(v) for k, v in values.items()})
         self.pipeline = Pipeline.build(self.config)
         self.averager = SampleAverager()
-        self.mover = BridgeMover(self)
+        self.crash: BaseException | None = None
+        self._crash_where = ""
+        self.mover = BridgeMover(
+            self, on_error=lambda err: self.fail(err, "the Move response thread"))
         self.runner = GoalRunner(self.pipeline.loop_kinematics, self.config, self.averager,
                                  self.mover, joints=self._joints, trace=trace.from_env(),
                                  logger=self.get_logger())
         self.sensing: SensingNode | None = None
         self.closing = False
         self.closing_lock = threading.Lock()
-        self.crash: BaseException | None = None
         self.goal_thread: threading.Thread | None = None
         self.goal_active = False        # from acceptance to the result (executor thread)
         self._rejected = ""
@@ -215,10 +217,11 @@ class ControlNode(Node):
 
     # -- failure ----------------------------------------------------------------------------
 
-    def fail(self, err: BaseException) -> None:
-        """A thread other than the executor's died: make the executor raise it (then exit)."""
+    def fail(self, err: BaseException, where: str = "goal thread") -> None:
+        """A thread other than the executor's (``where``: the goal thread, the Move response
+        thread) died: make the executor raise it (then exit)."""
         if self.crash is None:
-            self.crash = err
+            self.crash, self._crash_where = err, where
         self._poke(self._raise_crash)
 
     def _poke(self, task=None) -> None:
@@ -245,13 +248,19 @@ class ControlNode(Node):
 
     def _raise_crash(self) -> None:
         if self.crash is not None:
-            raise RuntimeError(f"goal thread died: {self.crash!r}") from self.crash
+            raise RuntimeError(f"{self._crash_where} died: {self.crash!r}") from self.crash
 
     def close(self, why: str) -> None:
         """Stop serving: no new goals, no more feedback, end the running goal (it holds)."""
         with self.closing_lock:
             self.closing = True
         self.runner.stop(why)
+
+    def destroy_node(self) -> None:
+        # The Move client's thread first: its clients are the node's, no executor's.
+        if not self.mover.close():
+            self.get_logger().error("the Move response thread did not end within 1 s")
+        super().destroy_node()
 
     # -- parameters and diagnostics ---------------------------------------------------------
 

@@ -2,21 +2,17 @@
 reference for the action protocol): goals sent from a thread that is not the executor's, as
 ff_control's goal thread sends its increments; accepted, succeeded, aborted with a reply code
 and rejected goals each complete once with the server's result. The client speaks the goal
-and result services alone (``action_client.GoalResultClient``): it takes no status array,
-yet rcl_action's graph lists it as the action's client (``ros2 action info``)."""
+and result services alone (``move_client.MoveClient``, on a thread of its own): it takes no
+status array, yet rcl_action's graph lists it as the action's client (``ros2 action info``)."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
-from action_msgs.msg import GoalStatus
 from rclpy.action import ActionServer, GoalResponse
 from rclpy.action.graph import get_action_client_names_and_types_by_node
-from unique_identifier_msgs.msg import UUID
 
-from ff_control.action_client import GoalResultClient
 from ff_control.bridge_mover import BridgeMover
 from ff_control.node import make_executor
 from ff_interfaces.action import Move
@@ -66,8 +62,15 @@ def server_and_client(rclpy_context, ros_domain_id, request):
     server_exec.add_node(server_node)
     client_exec.add_node(client_node)
     client_exec.add_node(other_node)
-    with spinning(server_exec, client_exec) as errors:
-        yield server_node, client_node, mover, errors
+    try:
+        with spinning(server_exec, client_exec) as errors:
+            yield server_node, client_node, mover, errors
+    finally:
+        assert mover.close()
+        server_exec.shutdown()
+        client_exec.shutdown()
+        for node in (other_node, client_node, server_node):
+            node.destroy_node()
 
 
 @pytest.mark.parametrize("server_and_client", ["events", "single_threaded"], indirect=True)
@@ -114,25 +117,3 @@ def test_move_goals_from_another_thread_each_complete_once_with_the_servers_resu
             break
         time.sleep(0.05)
     assert listed == [(ACTION, ["ff_interfaces/action/Move"])]
-
-
-@pytest.mark.parametrize("server_and_client", ["events"], indirect=True)
-def test_a_result_the_server_no_longer_keeps_is_status_unknown(server_and_client):
-    _, client_node, _, errors = server_and_client
-    client = GoalResultClient(client_node, Move, ACTION)
-    assert client.wait_for_server(10.0)
-    goal = Move.Goal()
-    goal.timeout = 1.0
-    goal_id, accepted = client.send_goal_async(goal)
-    done = threading.Event()
-    accepted.add_done_callback(lambda _f: done.set())
-    assert done.wait(10.0) and accepted.result().accepted
-    other = UUID(uuid=list(range(16)))      # an ID never sent to the server
-    for gid, status in ((goal_id, GoalStatus.STATUS_SUCCEEDED),
-                        (other, GoalStatus.STATUS_UNKNOWN)):
-        done = threading.Event()
-        future = client.get_result_async(gid)
-        future.add_done_callback(lambda _f, d=done: d.set())
-        assert done.wait(10.0)
-        assert future.result().status == status
-    assert not errors, errors

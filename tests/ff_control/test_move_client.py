@@ -1,0 +1,223 @@
+"""ff_control's Move client (``ff_control.move_client``) over real DDS against a stock rclpy
+ActionServer (and raw services where the server's answer must be one a stock server rarely
+gives): the responses are taken on the client's own thread, so they complete the goal
+thread's calls while the node's executor is blocked; a raise in the response handling ends
+that thread with on_error and ends every call in flight with the error; close() ends the
+calls still in flight; a result the server no longer keeps is an error."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from action_msgs.msg import GoalStatus
+from rclpy.action import ActionServer
+
+from ff_control.bridge_mover import BridgeMover
+from ff_control.move_client import EXPIRED, MoveClient
+from ff_control.node import make_executor
+from ff_interfaces.action import Move
+from support import spinning
+
+ACTION = "/move_client_check"
+WAIT = 20.0         # [s] liveness bound on a loaded machine, not a timing figure
+
+
+def _execute(handle) -> Move.Result:
+    handle.succeed()
+    result = Move.Result()
+    result.success = True
+    result.reply_code = int(handle.request.timeout)     # the goal's number, back
+    return result
+
+
+@pytest.fixture
+def server(rclpy_context, ros_domain_id):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node("move_client_server", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    ActionServer(node, Move, ACTION, _execute, result_timeout=5.0)
+    ActionServer(node, Move, "/kawasaki/move", _execute, result_timeout=5.0)
+    executor.add_node(node)
+    try:
+        with spinning(executor) as errors:
+            yield node, errors
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
+def _goal(number: int) -> Move.Goal:
+    goal = Move.Goal()
+    goal.kind = Move.Goal.KIND_FLANGE_RELATIVE
+    goal.timeout = float(number)
+    return goal
+
+
+def _wait_ready(ready) -> None:
+    deadline = time.monotonic() + WAIT
+    while not ready() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert ready()
+
+
+def test_move_results_reach_the_goal_thread_while_the_nodes_executor_is_blocked(
+        server, rclpy_context):
+    """ff_control's executor may be busy (samples, a slow callback): the Move results must
+    not wait for it (issue 16: the result's hop through the executor was p99 55 ms)."""
+    import rclpy
+
+    _, server_errors = server
+    client_node = rclpy.create_node("move_client_blocked", context=rclpy_context)
+    other_node = rclpy.create_node("move_client_other", context=rclpy_context)
+    executor = make_executor("events", context=rclpy_context)
+    release = threading.Event()
+    blocking = threading.Event()
+
+    def block() -> None:
+        blocking.set()
+        release.wait(2 * WAIT)
+
+    mover = BridgeMover(client_node)
+    executor.add_node(client_node)
+    executor.add_node(other_node)
+    try:
+        with spinning(executor) as errors:
+            _wait_ready(mover.move_ready)
+            executor.create_task(block)     # the node's executor is stuck from here on
+            assert blocking.wait(WAIT)
+            calls = [mover.send(Move.Goal.KIND_FLANGE_RELATIVE, [0.0] * 6, float(i))
+                     for i in range(10)]
+            for call in calls:
+                assert call.event.wait(WAIT), "a Move result waited for the node's executor"
+            release.set()
+            assert not errors and not server_errors, (errors, server_errors)
+        assert [c.result.reply_code for c in calls] == list(range(10))
+        assert all(c.accepted_at and c.error is None for c in calls)
+    finally:
+        release.set()
+        close = getattr(mover, "close", None)
+        if close is not None:
+            assert close()
+        executor.shutdown()
+        other_node.destroy_node()
+        client_node.destroy_node()
+
+
+def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flight(
+        server, rclpy_context):
+    import rclpy
+
+    node = rclpy.create_node("move_client_raising", context=rclpy_context)
+    responses = []
+    errors: list[BaseException] = []
+
+    def on_goal_response() -> None:
+        responses.append(1)
+        if len(responses) == 3:
+            raise ValueError("injected in the third goal response")
+
+    client = MoveClient(node, Move, ACTION, on_goal_response=on_goal_response,
+                        on_error=errors.append)
+    try:
+        assert client.wait_for_server(WAIT)
+        first = [client.send(_goal(i)) for i in range(2)]
+        for call in first:
+            assert call.event.wait(WAIT)
+            assert call.error is None and call.result.success
+        third = client.send(_goal(2))
+        assert third.event.wait(WAIT)
+        assert "ValueError('injected in the third goal response')" in third.error
+        deadline = time.monotonic() + WAIT
+        while not errors and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(errors) == 1 and isinstance(errors[0], ValueError)
+        assert client.error is errors[0]
+        later = client.send(_goal(3))       # nothing is sent once the thread has died
+        assert later.event.is_set()
+        assert "Move response thread died: ValueError" in later.error
+        assert client.in_flight() == 0
+    finally:
+        assert client.close()
+        node.destroy_node()
+
+
+def test_close_ends_the_calls_in_flight_with_an_error(rclpy_context, ros_domain_id):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    server_node = rclpy.create_node("move_client_slow_server", context=rclpy_context)
+    node = rclpy.create_node("move_client_closing", context=rclpy_context)
+    finish = threading.Event()
+
+    def execute(handle) -> Move.Result:
+        finish.wait(WAIT)       # the goal runs until the test lets it end
+        handle.succeed()
+        return Move.Result(success=True)
+
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    ActionServer(server_node, Move, ACTION, execute)
+    executor.add_node(server_node)
+    client = MoveClient(node, Move, ACTION)
+    try:
+        with spinning(executor):
+            assert client.wait_for_server(WAIT)
+            call = client.send(_goal(1))
+            deadline = time.monotonic() + WAIT
+            while not call.accepted_at and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert call.accepted_at and not call.event.is_set()
+            assert client.close()
+            assert call.event.is_set()
+            assert call.error == "ff_control's Move client closed"
+            after = client.send(_goal(2))
+            assert after.error == "ff_control's Move client closed"
+            finish.set()
+    finally:
+        finish.set()
+        client.close()
+        executor.shutdown()
+        node.destroy_node()
+        server_node.destroy_node()
+
+
+def test_a_result_the_server_no_longer_keeps_is_an_error(rclpy_context, ros_domain_id):
+    """The action protocol's answer for a goal ID the server does not know (its result
+    expired): ``STATUS_UNKNOWN``, served here by raw services, as rcl_action would."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    impl = Move.Impl
+    server_node = rclpy.create_node("move_client_forgetful", context=rclpy_context)
+    node = rclpy.create_node("move_client_asking", context=rclpy_context)
+
+    def send_goal(request, response):
+        response.accepted = True
+        return response
+
+    def get_result(request, response):
+        response.status = GoalStatus.STATUS_UNKNOWN
+        return response
+
+    server_node.create_service(impl.SendGoalService, f"{ACTION}/_action/send_goal", send_goal)
+    server_node.create_service(impl.GetResultService, f"{ACTION}/_action/get_result",
+                               get_result)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(server_node)
+    client = MoveClient(node, Move, ACTION)
+    try:
+        with spinning(executor) as errors:
+            assert client.wait_for_server(WAIT)
+            call = client.send(_goal(1))
+            assert call.event.wait(WAIT)
+            assert call.accepted_at
+            assert call.error == EXPIRED
+            assert not errors, errors
+    finally:
+        client.close()
+        executor.shutdown()
+        node.destroy_node()
+        server_node.destroy_node()
