@@ -58,10 +58,6 @@ class BridgeMover:
         self._hold = node.create_client(Trigger, "/kawasaki/hold")
         self._loop = node.create_client(ControllerLoop, "/kawasaki/controller_loop")
 
-    @property
-    def move_client(self) -> MoveClient:
-        return self._move
-
     def move_ready(self) -> bool:
         return self._move.server_is_ready()
 
