@@ -25,6 +25,7 @@ overlapping on a multi-threaded executor, the case the node's send lock guards.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -349,3 +350,54 @@ def test_a_cancelled_move_is_held_before_rclpy_marks_its_goal_canceling(bridge):
         server._cancel_callback = real
     assert not res.result.success and "cancelled (hold sent)" in res.result.message, \
         (res.status, res.result.message)
+
+
+class _Accepted:
+    """What rclpy hands the accepted callback: the goal's handle, its request the very
+    object the goal callback saw."""
+
+    def __init__(self, request) -> None:
+        self.request = request
+        self.goal_id = type("GoalId", (), {"uuid": list(os.urandom(16))})()
+        self.is_cancel_requested = False
+        self.executed = False
+
+    def execute(self) -> None:
+        self.executed = True
+
+
+def test_a_goals_hold_baseline_is_its_own_even_when_request_ids_are_reused(
+        bridge, monkeypatch):
+    # REVIEW L7. The hold count at a goal's callback (the L5 baseline) used to be kept under
+    # id(request); an id is reused once its object is collected, e.g. a request whose goal
+    # response failed (its accepted callback never runs). Every object here has the same
+    # id(), as reuse would give: two requests taken on two threads (the node's reentrant
+    # executor), a hold, then each one's acceptance. Both came before the hold, so neither
+    # move may go out; keyed by id() the second found no baseline and was sent.
+    from concurrent.futures import ThreadPoolExecutor
+
+    from kawasaki_bridge import node as bridge_node
+
+    node, wire = bridge["node"], bridge["wire_log"]
+    monkeypatch.setattr(bridge_node, "id", lambda _obj: 7, raising=False)
+    requests = [G(kind=G.KIND_FLANGE_RELATIVE, target=STEP, timeout=30.0) for _ in range(2)]
+    handles = [_Accepted(r) for r in requests]
+    t0 = time.monotonic()
+    pools = [ThreadPoolExecutor(1), ThreadPoolExecutor(1)]
+    try:
+        for pool, request in zip(pools, requests, strict=True):
+            assert pool.submit(node._on_goal, request).result(10.0) is not None
+        assert node._hold("test: after both goal callbacks") is not None
+        for pool, handle in zip(pools, handles, strict=True):
+            pool.submit(node._on_accepted, handle).result(30.0)
+    finally:
+        for pool in pools:
+            pool.shutdown()
+    sent = [node._sent.pop(bytes(h.goal_id.uuid)) for h in handles]
+    assert all(h.executed for h in handles)
+    assert [s.entry for s in sent] == [None, None], [s.message for s in sent]
+    assert all(s.message.startswith(bridge_node.HELD_IN_CHECK) for s in sent), \
+        [s.message for s in sent]
+    probe = bridge["probe"]
+    probe.spin_until(lambda: False, 0.3)
+    assert motions_rx(wire, t0) == [], "a move went out after a hold that followed its goal"

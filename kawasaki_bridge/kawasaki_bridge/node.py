@@ -154,11 +154,15 @@ class BridgeNode(Node):
         # hold reaches the wire while a check runs (issue 16: release travel).
         self._send_lock = threading.Lock()
         self._sent: dict[bytes, _Sent] = {}   # accepted goals whose execution has not begun
-        # The hold count when each goal request was taken, keyed by the request object's id
-        # (rclpy hands that object on to the accepted handle): rclpy sends the goal response
-        # before handle_accepted, and a client may hold from the response on (ff_control's
-        # release hold does), so a move's "no hold since" starts here, not at its send.
-        self._holds_at_goal: dict[int, int] = {}
+        # The hold count when a goal request was taken: rclpy sends the goal response before
+        # handle_accepted, and a client may hold from the response on (ff_control's release
+        # hold does), so a move's "no hold since" starts at its goal callback, not at its
+        # send. rclpy runs a request's goal callback and, if it is accepted, its accepted
+        # callback in one step on one thread (both are plain functions here), so the count
+        # waits in that thread's slot with the request object itself, matched by identity:
+        # never by id(), which a later request reuses once a request whose acceptance never
+        # came (its goal response failed) is collected (REVIEW L7).
+        self._goal_taken = threading.local()
         self._cancelled: set[bytes] = set()  # goals whose cancel was accepted (see _on_cancel)
         self._last_pub = 0.0
         self._last_status_connected: bool | None = None
@@ -384,8 +388,18 @@ class BridgeNode(Node):
         if self._closing:
             return GoalResponse.REJECT
         with self._goals_lock:
-            self._holds_at_goal[id(goal_request)] = self._holds
+            self._goal_taken.request = (goal_request, self._holds)
         return GoalResponse.ACCEPT
+
+    def _holds_at_goal(self, goal_request) -> int | None:
+        """The hold count when ``goal_request``'s goal callback ran on this thread (the
+        slot is emptied), or None when it did not run here (then the count is taken at the
+        send)."""
+        taken = getattr(self._goal_taken, "request", None)
+        self._goal_taken.request = None
+        if taken is None or taken[0] is not goal_request:
+            return None
+        return taken[1]
 
     def _on_accepted(self, goal_handle) -> None:
         """Send the move now, on the thread that took the goal, then schedule its execution.
@@ -398,9 +412,8 @@ class BridgeNode(Node):
         with self._running_cv:
             self._running += 1      # stop_io waits for this goal from here on
         try:
-            with self._goals_lock:
-                holds_at_goal = self._holds_at_goal.pop(id(goal_handle.request), None)
-            sent = self._send(goal_handle.request, goal_handle, holds_at_goal)
+            sent = self._send(goal_handle.request, goal_handle,
+                              self._holds_at_goal(goal_handle.request))
             with self._goals_lock:
                 self._sent[_goal_key(goal_handle)] = sent
         finally:
