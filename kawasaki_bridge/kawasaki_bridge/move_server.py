@@ -70,28 +70,43 @@ class GoalThreads:
         """
         with self._lock:
             closed = self._closed
-            if not closed and self._idle:
-                self._idle -= 1
-            elif not closed:
-                thread = threading.Thread(target=self._run,
-                                          name=f"{self.name}-{len(self._threads)}",
-                                          daemon=True)
-                self._threads.append(thread)
-                thread.start()
+            if not closed:
+                if self._idle:
+                    self._idle -= 1
+                else:
+                    thread = threading.Thread(target=self._run,
+                                              name=f"{self.name}-{len(self._threads)}",
+                                              daemon=True)
+                    self._threads.append(thread)
+                    thread.start()
+                # Queued under the lock: :meth:`shut`'s end markers, queued under it too,
+                # come after every job submitted before it (a job queued behind them was
+                # never run: a hold's answer lost, its caller left waiting).
+                self._jobs.put(job)
         if closed:
             self._call(job)
-        else:
-            self._jobs.put(job)
 
     def close(self, timeout: float = 1.0) -> bool:
         """End the threads once their jobs are done; True if all ended within ``timeout``
         [s] (a job still running keeps its thread, a daemon, until it returns)."""
+        self.shut()
+        return self.join(time.monotonic() + timeout)
+
+    def shut(self) -> None:
+        """Take no more jobs onto the threads (later ones run on their caller's thread) and
+        tell each thread to end once the jobs before are done; returns at once."""
         with self._lock:
+            if self._closed:
+                return
             self._closed = True
+            for _ in self._threads:
+                self._jobs.put(None)
+
+    def join(self, deadline: float) -> bool:
+        """Wait until :meth:`shut`'s threads have ended or ``deadline`` [s, monotonic]
+        (one budget for all, not one each); True if all ended."""
+        with self._lock:
             threads = list(self._threads)
-        for _ in threads:
-            self._jobs.put(None)
-        deadline = time.monotonic() + timeout     # one budget for all, not one each
         for thread in threads:
             thread.join(max(0.0, deadline - time.monotonic()))
         return not any(t.is_alive() for t in threads)

@@ -190,6 +190,8 @@ class BridgeNode(Node):
         # The hold's answer waits up to SERVICE_REPLY_TIMEOUT for the D71's reply: on these
         # threads, never on the thread that takes the holds.
         self.hold_replies = GoalThreads("hold-reply")
+        # The hold answers waiting for their D71 reply: stop_io answers them at once.
+        self._hold_waits: set[threading.Event] = set()
         if apart:
             self._loop = EntityLoop(self.context)
             self._loop.waitables.append(self._move_server)
@@ -463,14 +465,22 @@ class BridgeNode(Node):
         if every goal ended.
         """
         self._closing = True
+        with self._goals_lock:
+            waits = list(self._hold_waits)
+        for answer in waits:
+            answer.set()        # each hold still waiting for its reply is answered now
         self.client.stop()
         with self._running_cv:
             ended = self._running_cv.wait_for(lambda: self._running == 0, timeout)
-        # One budget for the goal and hold-reply threads: the client's stop failed every
-        # pending command, so each ends at once.
+        # One budget for the goal and hold-reply threads, both told to end first (REVIEW
+        # H2): no hold's answer waits for its D71 reply past the stop (above), and a hold
+        # answer is never left without its share of the budget behind the goal threads'.
+        # (The client's stop failed every pending command: their jobs end at once.)
         deadline = time.monotonic() + 1.0
-        ended = self.goal_threads.close(timeout=1.0) and ended
-        self.hold_replies.close(timeout=max(0.0, deadline - time.monotonic()))
+        self.goal_threads.shut()
+        self.hold_replies.shut()
+        ended = self.goal_threads.join(deadline) and ended
+        self.hold_replies.join(deadline)
         self._stop_loop()       # the results went out (from the goal threads)
         return ended
 
@@ -702,9 +712,26 @@ class BridgeNode(Node):
             response.success = False
             response.message = f"not connected: {self.client.state().message}"
             return response
-        handle.wait(SERVICE_REPLY_TIMEOUT)
+        answered = threading.Event()
+        with self._goals_lock:
+            self._hold_waits.add(answered)
+            if self._closing:
+                answered.set()
+        handle.add_done_callback(lambda _h: answered.set())
+        try:
+            answered.wait(SERVICE_REPLY_TIMEOUT)
+        finally:
+            with self._goals_lock:
+                self._hold_waits.discard(answered)
         response.success = handle.ok
-        response.message = "hold sent" if handle.ok else (handle.error or "no reply")
+        if handle.ok:
+            response.message = "hold sent"
+        elif not handle.done and self._closing:
+            response.message = ("the bridge stopped before the controller's reply (the hold "
+                                "was sent)")
+        else:
+            response.message = handle.error or (f"no reply from the controller within "
+                                                f"{SERVICE_REPLY_TIMEOUT} s")
         return response
 
     def _on_controller_loop(self, request, response):

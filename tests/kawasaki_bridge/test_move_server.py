@@ -79,6 +79,49 @@ def test_after_close_a_job_runs_on_the_calling_thread():
     assert ran_on == [threading.current_thread()]
 
 
+
+class _LatePut:
+    """GoalThreads' job queue whose put of a job (not of an end marker) first waits for
+    ``release``: the submitting thread losing its core between its check and its put."""
+
+    def __init__(self, jobs, release: threading.Event) -> None:
+        self.jobs, self.release = jobs, release
+        self.putting = threading.Event()
+
+    def get(self):
+        return self.jobs.get()
+
+    def put(self, job) -> None:
+        if job is not None:
+            self.putting.set()
+            self.release.wait(BLOCKED)
+        self.jobs.put(job)
+
+
+def test_a_job_submitted_as_the_threads_close_still_runs():
+    # REVIEW H2 (the hold-reply threads): a hold's answer submitted while the bridge stops
+    # runs, on a thread or on its caller's; never queued behind the threads' end markers,
+    # where no thread ever took it (its caller waited for an answer that never came).
+    threads = GoalThreads("t")
+    threads.submit(lambda: None)
+    deadline = time.monotonic() + WAIT          # one thread, idle
+    while threads._idle == 0 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    release, ran = threading.Event(), threading.Event()
+    late = _LatePut(threads._jobs, release)
+    threads._jobs = late
+    submitter = threading.Thread(target=threads.submit, args=(ran.set,))
+    submitter.start()
+    assert late.putting.wait(WAIT)
+    closer = threading.Thread(target=threads.close, args=(WAIT,))
+    closer.start()
+    closer.join(0.2)          # (the old close was done by now; the new one waits for it)
+    release.set()
+    submitter.join(WAIT)
+    closer.join(WAIT)
+    assert ran.wait(WAIT), "a job submitted as the threads closed was never run"
+    assert threads.join(time.monotonic() + WAIT)
+
 # --- the action server over DDS --------------------------------------------------------------
 class Server:
     """An OwnThreadsActionServer and a subscription in the Apart group, on an EntityLoop; the
