@@ -9,7 +9,8 @@ talks to the bridge over real DDS from another context:
 
 - a hold called while a move's check runs is on the wire before the check ends, and the
   move is then never sent (its goal ends "held"); the next move is sent and completes;
-- a goal cancelled while its check runs is never sent (nothing after a goal ended);
+- the goal is answered only once its check and send are done (they run in the goal
+  callback), so no cancel comes during a check; a cancel right after the answer holds it;
 - two goals checked at once: the second one, whose check began before the first was sent,
   is checked again behind it (the queue's target), never against the stale pose;
 - the hold is served with no executor spinning (its own wait set and thread), and a hold
@@ -159,16 +160,6 @@ def result_of(probe: Probe, goal: Goal) -> Move.Result:
     return goal.response().result
 
 
-def cancel_during_check(probe: Probe, check: GatedCheck):
-    """Start a goal whose check blocks at the gate, then ask to cancel it; (t0, goal, the
-    cancel's future)."""
-    t0 = time.monotonic()
-    check.close()
-    goal = start_goal(probe, G.KIND_FLANGE_RELATIVE, STEP)
-    assert probe.spin_until(check.entered.is_set, 20.0)
-    return t0, goal, goal.accepted().cancel_goal_async()
-
-
 STEP = [0.0, 0.0, -0.005, 0.0, 0.0, 0.0]            # 5 mm down, kind 8
 
 
@@ -197,28 +188,20 @@ def test_a_hold_reaches_the_wire_while_a_move_is_checked_and_that_move_is_never_
     assert len(moves) == 1 and moves[0].t > holds_rx(wire, t0)[0].t
 
 
-@pytest.mark.parametrize("bridge", ["overlapping"], indirect=True)
-def test_a_goal_cancelled_during_its_check_is_never_sent(bridge):
+@pytest.mark.parametrize("bridge", ["main", "overlapping"], indirect=True)
+def test_a_goal_is_answered_once_its_move_is_sent_and_a_cancel_then_holds_it(bridge):
+    # The goal callback checks and sends the move, so the goal response (the client's
+    # handle, needed to cancel) comes only after the send: no cancel can come during the
+    # check. A cancel right after the response holds the move at once; the goal ends
+    # cancelled, and nothing goes out after it.
     probe, check, wire = bridge["probe"], bridge["check"], bridge["wire_log"]
-    t0, goal, cancel = cancel_during_check(probe, check)
-    probe.wait_future(cancel, 10.0)
+    t0 = time.monotonic()
+    check.close()
+    goal = start_goal(probe, G.KIND_FLANGE_RELATIVE, STEP)
+    assert probe.spin_until(check.entered.is_set, 20.0)
+    assert not probe.spin_until(goal.sent.done, 0.5), "the goal was answered during its check"
     check.gate.set()
-    res = goal.response()
-    probe.spin_until(lambda: False, 0.3)
-    assert motions_rx(wire, t0) == [], "a move was sent after its goal was cancelled"
-    assert res.status == 5 and "cancelled during its target check" in res.result.message, \
-        (res.status, res.result.message)                 # GoalStatus.STATUS_CANCELED
-
-
-def test_as_main_runs_it_a_cancel_during_the_check_is_taken_after_it_and_holds_the_move(
-        bridge):
-    # The Move server's one thread takes the cancel request once the goal's check (and
-    # send) is done: the move goes out, the cancel holds it at once, the goal ends
-    # cancelled. Nothing goes out after the goal ended.
-    probe, check, wire = bridge["probe"], bridge["check"], bridge["wire_log"]
-    t0, goal, cancel = cancel_during_check(probe, check)
-    assert not probe.spin_until(cancel.done, 0.5), "a cancel was taken during the check"
-    check.gate.set()
+    cancel = goal.accepted().cancel_goal_async()
     probe.wait_future(cancel, 10.0)
     res = goal.response()
     probe.spin_until(lambda: False, 0.3)
@@ -251,9 +234,11 @@ def test_a_move_sent_during_another_check_makes_that_one_check_again_behind_it(b
     assert len(motions_rx(wire, t0)) == 2
 
 
-def test_a_hold_after_the_goal_response_keeps_that_move_off_the_wire(bridge):
+def test_a_hold_after_the_goal_response_stops_that_move_and_nothing_follows_it(bridge):
     # rclpy sends the goal response before handle_accepted; a client that holds from the
-    # response on (ff_control's release hold) must stop that move: it is never sent.
+    # response on (ff_control's release hold) must stop that move. The bridge sends it from
+    # the goal callback, before the response: the hold reaches the wire after it (the
+    # controller drops it), nothing motion goes out after the hold, and the goal ends held.
     probe, wire, node = bridge["probe"], bridge["wire_log"], bridge["node"]
     server = node._move_server
     real = server._handle_accepted_callback
@@ -267,7 +252,7 @@ def test_a_hold_after_the_goal_response_keeps_that_move_off_the_wire(bridge):
     try:
         t0 = time.monotonic()
         goal = start_goal(probe, G.KIND_FLANGE_RELATIVE, STEP)
-        goal.accepted()                       # the response is out, the send not yet done
+        goal.accepted()                       # the response is out, the execution not begun
         hold = probe.hold.call_async(Trigger.Request())
         assert probe.wait_future(hold, 10.0).success
         assert probe.spin_until(lambda: holds_rx(wire, t0), 10.0)
@@ -277,9 +262,33 @@ def test_a_hold_after_the_goal_response_keeps_that_move_off_the_wire(bridge):
         gate.set()
         server._handle_accepted_callback = real
     probe.spin_until(lambda: False, 0.3)
-    assert motions_rx(wire, t0) == [], "a move was sent after a hold that followed its response"
-    assert not res.success and "held (Com 9) during its target check" in res.message, \
-        res.message
+    held_at = holds_rx(wire, t0)[0].t
+    moves = motions_rx(wire, t0)
+    assert len(moves) == 1 and moves[0].t < held_at, \
+        f"moves at {[m.t for m in moves]}, the hold at {held_at}"
+    assert not res.success and "held (Com 9)" in res.message, res.message
+
+
+def test_a_move_whose_goal_is_never_accepted_is_held(bridge, monkeypatch):
+    # The goal callback sent the move; rclpy then failed to accept the goal (here: its goal
+    # handle could not be made, so the client is told "rejected"): no goal follows that
+    # move, so the bridge holds it at once.
+    import rclpy.action.server as rclpy_server
+
+    probe, wire = bridge["probe"], bridge["wire_log"]
+
+    def no_handle(*_args, **_kwargs):
+        raise RuntimeError("test: no goal handle")
+
+    t0 = time.monotonic()
+    monkeypatch.setattr(rclpy_server, "ServerGoalHandle", no_handle)
+    response = probe.wait_future(probe.move.send_goal_async(
+        G(kind=G.KIND_FLANGE_RELATIVE, target=STEP, timeout=30.0)), 10.0)
+    assert not response.accepted
+    assert probe.spin_until(lambda: holds_rx(wire, t0), 10.0), \
+        "a move whose goal was never accepted was not held"
+    moves, held_at = motions_rx(wire, t0), holds_rx(wire, t0)[0].t
+    assert len(moves) == 1 and moves[0].t < held_at
 
 
 def test_the_hold_is_served_off_the_executor_and_a_reply_not_yet_in_keeps_no_hold_waiting(
@@ -372,8 +381,8 @@ def test_a_goals_hold_baseline_is_its_own_even_when_request_ids_are_reused(
     # id(request); an id is reused once its object is collected, e.g. a request whose goal
     # response failed (its accepted callback never runs). Every object here has the same
     # id(), as reuse would give: two requests taken on two threads (the node's reentrant
-    # executor), a hold, then each one's acceptance. Both came before the hold, so neither
-    # move may go out; keyed by id() the second found no baseline and was sent.
+    # executor), a hold, then each one's acceptance. Both came before the hold, so no move
+    # may go out after it; keyed by id() the second found no baseline and was sent.
     from concurrent.futures import ThreadPoolExecutor
 
     from kawasaki_bridge import node as bridge_node
@@ -395,9 +404,9 @@ def test_a_goals_hold_baseline_is_its_own_even_when_request_ids_are_reused(
             pool.shutdown()
     sent = [node._sent.pop(bytes(h.goal_id.uuid)) for h in handles]
     assert all(h.executed for h in handles)
-    assert [s.entry for s in sent] == [None, None], [s.message for s in sent]
-    assert all(s.message.startswith(bridge_node.HELD_IN_CHECK) for s in sent), \
-        [s.message for s in sent]
     probe = bridge["probe"]
     probe.spin_until(lambda: False, 0.3)
-    assert motions_rx(wire, t0) == [], "a move went out after a hold that followed its goal"
+    held_at = holds_rx(wire, t0)[0].t
+    late = [m.t for m in motions_rx(wire, t0) if m.t > held_at]
+    assert late == [], (f"a move went out after a hold that followed its goal callback "
+                        f"({[s.message for s in sent]})")

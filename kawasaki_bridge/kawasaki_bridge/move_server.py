@@ -152,12 +152,26 @@ class OwnThreadsActionServer(ActionServer):
     Args:
         *args: as :class:`rclpy.action.ActionServer`.
         threads: where the executions run.
+        request_done: called after each goal request was handled (accepted or not), on
+            its thread.
         **kwargs: as :class:`rclpy.action.ActionServer`.
     """
 
-    def __init__(self, *args, threads: GoalThreads, **kwargs) -> None:
+    def __init__(self, *args, threads: GoalThreads,
+                 request_done: Callable[[], None] | None = None, **kwargs) -> None:
         self._threads = threads
+        self._request_done = request_done
         super().__init__(*args, **kwargs)
+
+    async def _execute_goal_request(self, request_header_and_message):
+        # rclpy's handling of one goal request (goal callback, goal handle, response, status,
+        # accepted callback), then ``request_done()`` on the same thread: the bridge learns
+        # that a request its goal callback acted on was never accepted.
+        try:
+            await super()._execute_goal_request(request_header_and_message)
+        finally:
+            if self._request_done is not None:
+                self._request_done()
 
     def notify_execute(self, goal_handle, execute_callback) -> None:
         # rclpy's notify_execute makes this an executor task; here it goes to a thread.

@@ -154,14 +154,7 @@ class BridgeNode(Node):
         # hold reaches the wire while a check runs (issue 16: release travel).
         self._send_lock = threading.Lock()
         self._sent: dict[bytes, _Sent] = {}   # accepted goals whose execution has not begun
-        # The hold count when a goal request was taken: rclpy sends the goal response before
-        # handle_accepted, and a client may hold from the response on (ff_control's release
-        # hold does), so a move's "no hold since" starts at its goal callback, not at its
-        # send. rclpy runs a request's goal callback and, if it is accepted, its accepted
-        # callback in one step on one thread (both are plain functions here), so the count
-        # waits in that thread's slot with the request object itself, matched by identity:
-        # never by id(), which a later request reuses once a request whose acceptance never
-        # came (its goal response failed) is collected (REVIEW L7).
+        # What each goal callback sent, until its accepted callback (_on_goal).
         self._goal_taken = threading.local()
         self._cancelled: set[bytes] = set()  # goals whose cancel was accepted (see _on_cancel)
         self._last_pub = 0.0
@@ -181,7 +174,8 @@ class BridgeNode(Node):
             self, Move, "/kawasaki/move", execute_callback=self._execute_move,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             handle_accepted_callback=self._on_accepted, callback_group=own or serve,
-            result_timeout=RESULT_TIMEOUT, threads=self.goal_threads)
+            result_timeout=RESULT_TIMEOUT, threads=self.goal_threads,
+            request_done=self._after_goal_request)
         stream = self.create_subscription(WrenchStamped, "/kawasaki/controller_wrench",
                                           self._on_controller_wrench, 10,
                                           callback_group=own or serve)
@@ -383,45 +377,78 @@ class BridgeNode(Node):
         self._loop_thread = self._hold_thread = None
 
     def _on_goal(self, goal_request) -> GoalResponse:
+        """Check and send the move now, in the goal callback, then accept the goal.
+
+        rclpy's accept path after this callback (the goal handle, the goal response, the
+        status publish: p50 0.3 / p99 0.5 ms of the action hop, issue 16) no longer holds the
+        packet. The move is on the wire before the client has its goal response, so a hold
+        the client sends from the response on (ff_control's release hold) stops it on the
+        controller (the goal ends held); nothing is ever sent after such a hold. A goal whose
+        acceptance then fails (no goal handle, or the response could not be sent: the client
+        left) has its move held at once (:meth:`_after_goal_request`). A refused target is
+        still accepted: its goal ends at once with the refusal as its result.
+        """
         if self._trace is not None:
             # The goal's message object is the accepted handle's request (rclpy): benchmarks
             # split the action hop at the goal request's arrival here.
             self._trace.goal_request(goal_request)
         if self._closing:
             return GoalResponse.REJECT
-        with self._goals_lock:
-            self._goal_taken.request = (goal_request, self._holds)
+        with self._running_cv:
+            self._running += 1      # stop_io waits for this send from here on
+        try:
+            sent = self._send(goal_request)
+        finally:
+            with self._running_cv:
+                self._running -= 1
+                self._running_cv.notify_all()
+        # rclpy runs a request's goal callback and, if it is accepted, its accepted callback
+        # in one step on one thread (both plain functions): what was sent waits in that
+        # thread's slot with the request object itself, matched by identity, never by id(),
+        # which a later request reuses once an unaccepted one is collected (REVIEW L7).
+        self._goal_taken.request = (goal_request, sent)
         return GoalResponse.ACCEPT
 
-    def _holds_at_goal(self, goal_request) -> int | None:
-        """The hold count when ``goal_request``'s goal callback ran on this thread (the
-        slot is emptied), or None when it did not run here (then the count is taken at the
-        send)."""
+    def _taken_send(self, goal_request) -> _Sent | None:
+        """What the goal callback of ``goal_request`` sent on this thread (the slot is
+        emptied), or None when it did not run here."""
         taken = getattr(self._goal_taken, "request", None)
         self._goal_taken.request = None
         if taken is None or taken[0] is not goal_request:
             return None
         return taken[1]
 
-    def _on_accepted(self, goal_handle) -> None:
-        """Send the move now, on the thread that took the goal, then schedule its execution.
+    def _after_goal_request(self) -> None:
+        """rclpy is done with a goal request (the move server's hook, on the same thread): a
+        move sent by its goal callback whose goal was never accepted is held now."""
+        taken = getattr(self._goal_taken, "request", None)
+        self._goal_taken.request = None
+        if taken is None or taken[1].entry is None:
+            return      # accepted (the slot was emptied), rejected, or nothing was sent
+        sent = taken[1]
+        self.get_logger().error(
+            f"Move goal not accepted after its move (command {sent.entry.handle.id}) was "
+            "sent (no goal handle, or its response failed): holding")
+        self._hold("a move whose goal was never accepted")
 
-        rclpy runs the execute callback as a new executor task, which starts only at the
-        executor's next wake-up (a guard condition, a wait-set rebuild and a hand-over to a
-        pool thread later): the packet does not wait for that. The execute callback then
-        only follows the command to its end.
+    def _on_accepted(self, goal_handle) -> None:
+        """Schedule the goal's execution, which follows the move its goal callback sent.
+
+        rclpy runs the execute callback as a new executor task (here: on a goal thread); the
+        packet went out before (:meth:`_on_goal`).
         """
-        with self._running_cv:
-            self._running += 1      # stop_io waits for this goal from here on
-        try:
-            sent = self._send(goal_handle.request, goal_handle,
-                              self._holds_at_goal(goal_handle.request))
-            with self._goals_lock:
-                self._sent[_goal_key(goal_handle)] = sent
-        finally:
+        sent = self._taken_send(goal_handle.request)
+        if sent is None:        # the goal callback ran on another thread (not rclpy's way)
             with self._running_cv:
-                self._running -= 1
-                self._running_cv.notify_all()
+                self._running += 1
+            try:
+                sent = self._send(goal_handle.request, goal_handle)
+            finally:
+                with self._running_cv:
+                    self._running -= 1
+                    self._running_cv.notify_all()
+        with self._goals_lock:
+            self._sent[_goal_key(goal_handle)] = sent
         goal_handle.execute()
 
     def _send(self, goal, goal_handle=None, holds_at_goal: int | None = None) -> _Sent:
