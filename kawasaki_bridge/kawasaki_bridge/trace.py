@@ -1,10 +1,11 @@
 """Optional trace of the Move goals the bridge starts, for the latency benchmark.
 
 Off by default. With the environment variable ``KAWASAKI_BRIDGE_TRACE`` set to a file path,
-the bridge appends one line per Move goal it accepts, once it has checked the goal and
+the bridge appends one line per Move goal it takes, once it has checked the goal and
 queued its packet to the D71 I/O thread::
 
-    <monotonic ns at the goal's acceptance> <kind> <monotonic ns when the packet was queued>
+    <monotonic ns when its check and send began (in the goal callback)> <kind>
+    <monotonic ns when the packet was queued>
     <monotonic ns when its last byte went into the socket (0: not yet, or nothing sent)>
     <monotonic ns when the goal request reached the goal callback (0: not seen)>
 

@@ -22,9 +22,10 @@ first packet after the increment (before the next one) close it. Parts of a cycl
 - sensor node: record arrival -> ff_control's sample callback (of which, in netft_node:
   arrival -> published);
 - control decision: sample callback -> increment handed to the action client;
-- action hop: increment sent -> the bridge accepts the Move goal (of which sent -> the
-  bridge's goal callback: DDS transport plus the executor's wake-up and dispatch; the rest
-  rclpy's accept path: goal handle, goal response, status publish);
+- action hop: increment sent -> the bridge takes the Move goal and begins its check (of
+  which sent -> the bridge's goal callback: DDS transport plus the wake-up and dispatch;
+  the bridge checks and sends the move in its goal callback, so rclpy's accept path, the
+  goal handle, goal response and status publish, comes after the packet);
 - bridge: accepted -> packet at the D71 (of which the target check: accepted -> queued;
   accepted -> the packet's last byte into the socket, i.e. it left the PC; and socket ->
   read by the emulator, which is sim_cell's own wake-up: on a real cell the D71 is not on
@@ -82,8 +83,8 @@ PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample c
               "send_call": "  of which send_goal_async itself (called -> returned, ff_control)",
               "action_request": "  of which sent -> the bridge's goal callback (DDS, "
                                 "executor wake and dispatch)",
-              "action_accept": "  of which goal callback -> accepted (rclpy: goal handle, "
-                               "response, status)",
+              "action_accept": "  of which goal callback -> the check begins (rclpy's "
+                               "goal handle, response and status come after the send)",
               "bridge": "bridge (Move accepted -> packet read by the emulator)",
               "bridge_check": "  of which the target check (accepted -> packet queued)",
               "bridge_socket": "  of which accepted -> packet into the socket (left the PC)",
