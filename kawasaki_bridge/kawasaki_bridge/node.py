@@ -154,11 +154,8 @@ class BridgeNode(Node):
         # hold reaches the wire while a check runs (issue 16: release travel).
         self._send_lock = threading.Lock()
         self._sent: dict[bytes, _Sent] = {}   # accepted goals whose execution has not begun
-        # The hold count when each goal request was taken, keyed by the request object's id
-        # (rclpy hands that object on to the accepted handle): rclpy sends the goal response
-        # before handle_accepted, and a client may hold from the response on (ff_control's
-        # release hold does), so a move's "no hold since" starts here, not at its send.
-        self._holds_at_goal: dict[int, int] = {}
+        # What each goal callback sent, until its accepted callback (_on_goal).
+        self._goal_taken = threading.local()
         self._cancelled: set[bytes] = set()  # goals whose cancel was accepted (see _on_cancel)
         self._last_pub = 0.0
         self._last_status_connected: bool | None = None
@@ -177,7 +174,8 @@ class BridgeNode(Node):
             self, Move, "/kawasaki/move", execute_callback=self._execute_move,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             handle_accepted_callback=self._on_accepted, callback_group=own or serve,
-            result_timeout=RESULT_TIMEOUT, threads=self.goal_threads)
+            result_timeout=RESULT_TIMEOUT, threads=self.goal_threads,
+            request_done=self._after_goal_request)
         stream = self.create_subscription(WrenchStamped, "/kawasaki/controller_wrench",
                                           self._on_controller_wrench, 10,
                                           callback_group=own or serve)
@@ -186,6 +184,8 @@ class BridgeNode(Node):
         # The hold's answer waits up to SERVICE_REPLY_TIMEOUT for the D71's reply: on these
         # threads, never on the thread that takes the holds.
         self.hold_replies = GoalThreads("hold-reply")
+        # The hold answers waiting for their D71 reply: stop_io answers them at once.
+        self._hold_waits: set[threading.Event] = set()
         if apart:
             self._loop = EntityLoop(self.context)
             self._loop.waitables.append(self._move_server)
@@ -377,36 +377,78 @@ class BridgeNode(Node):
         self._loop_thread = self._hold_thread = None
 
     def _on_goal(self, goal_request) -> GoalResponse:
+        """Check and send the move now, in the goal callback, then accept the goal.
+
+        rclpy's accept path after this callback (the goal handle, the goal response, the
+        status publish: p50 0.3 / p99 0.5 ms of the action hop, issue 16) no longer holds the
+        packet. The move is on the wire before the client has its goal response, so a hold
+        the client sends from the response on (ff_control's release hold) stops it on the
+        controller (the goal ends held); nothing is ever sent after such a hold. A goal whose
+        acceptance then fails (no goal handle, or the response could not be sent: the client
+        left) has its move held at once (:meth:`_after_goal_request`). A refused target is
+        still accepted: its goal ends at once with the refusal as its result.
+        """
         if self._trace is not None:
             # The goal's message object is the accepted handle's request (rclpy): benchmarks
             # split the action hop at the goal request's arrival here.
             self._trace.goal_request(goal_request)
         if self._closing:
             return GoalResponse.REJECT
-        with self._goals_lock:
-            self._holds_at_goal[id(goal_request)] = self._holds
-        return GoalResponse.ACCEPT
-
-    def _on_accepted(self, goal_handle) -> None:
-        """Send the move now, on the thread that took the goal, then schedule its execution.
-
-        rclpy runs the execute callback as a new executor task, which starts only at the
-        executor's next wake-up (a guard condition, a wait-set rebuild and a hand-over to a
-        pool thread later): the packet does not wait for that. The execute callback then
-        only follows the command to its end.
-        """
         with self._running_cv:
-            self._running += 1      # stop_io waits for this goal from here on
+            self._running += 1      # stop_io waits for this send from here on
         try:
-            with self._goals_lock:
-                holds_at_goal = self._holds_at_goal.pop(id(goal_handle.request), None)
-            sent = self._send(goal_handle.request, goal_handle, holds_at_goal)
-            with self._goals_lock:
-                self._sent[_goal_key(goal_handle)] = sent
+            sent = self._send(goal_request)
         finally:
             with self._running_cv:
                 self._running -= 1
                 self._running_cv.notify_all()
+        # rclpy runs a request's goal callback and, if it is accepted, its accepted callback
+        # in one step on one thread (both plain functions): what was sent waits in that
+        # thread's slot with the request object itself, matched by identity, never by id(),
+        # which a later request reuses once an unaccepted one is collected (REVIEW L7).
+        self._goal_taken.request = (goal_request, sent)
+        return GoalResponse.ACCEPT
+
+    def _taken_send(self, goal_request) -> _Sent | None:
+        """What the goal callback of ``goal_request`` sent on this thread (the slot is
+        emptied), or None when it did not run here."""
+        taken = getattr(self._goal_taken, "request", None)
+        self._goal_taken.request = None
+        if taken is None or taken[0] is not goal_request:
+            return None
+        return taken[1]
+
+    def _after_goal_request(self) -> None:
+        """rclpy is done with a goal request (the move server's hook, on the same thread): a
+        move sent by its goal callback whose goal was never accepted is held now."""
+        taken = getattr(self._goal_taken, "request", None)
+        self._goal_taken.request = None
+        if taken is None or taken[1].entry is None:
+            return      # accepted (the slot was emptied), rejected, or nothing was sent
+        sent = taken[1]
+        self.get_logger().error(
+            f"Move goal not accepted after its move (command {sent.entry.handle.id}) was "
+            "sent (no goal handle, or its response failed): holding")
+        self._hold("a move whose goal was never accepted")
+
+    def _on_accepted(self, goal_handle) -> None:
+        """Schedule the goal's execution, which follows the move its goal callback sent.
+
+        rclpy runs the execute callback as a new executor task (here: on a goal thread); the
+        packet went out before (:meth:`_on_goal`).
+        """
+        sent = self._taken_send(goal_handle.request)
+        if sent is None:        # the goal callback ran on another thread (not rclpy's way)
+            with self._running_cv:
+                self._running += 1
+            try:
+                sent = self._send(goal_handle.request, goal_handle)
+            finally:
+                with self._running_cv:
+                    self._running -= 1
+                    self._running_cv.notify_all()
+        with self._goals_lock:
+            self._sent[_goal_key(goal_handle)] = sent
         goal_handle.execute()
 
     def _send(self, goal, goal_handle=None, holds_at_goal: int | None = None) -> _Sent:
@@ -450,14 +492,22 @@ class BridgeNode(Node):
         if every goal ended.
         """
         self._closing = True
+        with self._goals_lock:
+            waits = list(self._hold_waits)
+        for answer in waits:
+            answer.set()        # each hold still waiting for its reply is answered now
         self.client.stop()
         with self._running_cv:
             ended = self._running_cv.wait_for(lambda: self._running == 0, timeout)
-        # One budget for the goal and hold-reply threads: the client's stop failed every
-        # pending command, so each ends at once.
+        # One budget for the goal and hold-reply threads, both told to end first (REVIEW
+        # H2): no hold's answer waits for its D71 reply past the stop (above), and a hold
+        # answer is never left without its share of the budget behind the goal threads'.
+        # (The client's stop failed every pending command: their jobs end at once.)
         deadline = time.monotonic() + 1.0
-        ended = self.goal_threads.close(timeout=1.0) and ended
-        self.hold_replies.close(timeout=max(0.0, deadline - time.monotonic()))
+        self.goal_threads.shut()
+        self.hold_replies.shut()
+        ended = self.goal_threads.join(deadline) and ended
+        self.hold_replies.join(deadline)
         self._stop_loop()       # the results went out (from the goal threads)
         return ended
 
@@ -689,9 +739,26 @@ class BridgeNode(Node):
             response.success = False
             response.message = f"not connected: {self.client.state().message}"
             return response
-        handle.wait(SERVICE_REPLY_TIMEOUT)
+        answered = threading.Event()
+        with self._goals_lock:
+            self._hold_waits.add(answered)
+            if self._closing:
+                answered.set()
+        handle.add_done_callback(lambda _h: answered.set())
+        try:
+            answered.wait(SERVICE_REPLY_TIMEOUT)
+        finally:
+            with self._goals_lock:
+                self._hold_waits.discard(answered)
         response.success = handle.ok
-        response.message = "hold sent" if handle.ok else (handle.error or "no reply")
+        if handle.ok:
+            response.message = "hold sent"
+        elif not handle.done and self._closing:
+            response.message = ("the bridge stopped before the controller's reply (the hold "
+                                "was sent)")
+        else:
+            response.message = handle.error or (f"no reply from the controller within "
+                                                f"{SERVICE_REPLY_TIMEOUT} s")
         return response
 
     def _on_controller_loop(self, request, response):
