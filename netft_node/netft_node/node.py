@@ -37,18 +37,14 @@ from ff_params.ros import declare as declare_parameters
 from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 from netft_node import params as P
 from netft_node import rdt, trace
+from netft_node.averaging import Decimator, SoftwareTare
+from netft_node.batches import RawBatch, WrenchBatch
 from netft_node.calibration import Calibration, fetch_calibration
 from netft_node.cdr import row_stamps
 from netft_node.errors import CalibrationError, NetFTError, ParameterError
 from netft_node.kalman import WrenchKalman
-from netft_node.receiver import (
-    Decimator,
-    NetFTReceiver,
-    RawBatch,
-    SoftwareTare,
-    WakeMargin,
-    WrenchBatch,
-)
+from netft_node.receiver import NetFTReceiver
+from netft_node.wakeups import WakeMargin
 
 NODE_NAME = "netft_node"
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK

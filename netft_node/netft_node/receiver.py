@@ -1,16 +1,21 @@
-"""The Net F/T client core (no rclpy): a receiver thread, decimation and software tare.
+"""The Net F/T client core (no rclpy): the receiver thread.
 
 :class:`NetFTReceiver` owns a connected, non-blocking UDP socket with a large receive
 buffer. Its thread obtains the calibration (retrying with back-off), requests an endless
 stream, and then drains every datagram waiting in the socket into one preallocated buffer
 (a ``recvmmsg``-style loop of ``recv_into``), reads all records' fields as ints in one
 ``struct`` call (sequence tracking and the status OR on them) and hands the batch to a
-:class:`ReceiverListener`: as a :class:`RawBatch` to one with ``on_raw_batch`` (the node:
-its averages summed straight from the ints by :meth:`Decimator.push_counts`, no array on
-the usual drain), else decoded with numpy in N and N·m (:class:`WrenchBatch`). When no
+:class:`~netft_node.batches.ReceiverListener`: as a :class:`~netft_node.batches.RawBatch`
+to one with ``on_raw_batch`` (the node: its averages summed straight from the ints by
+:meth:`netft_node.averaging.Decimator.push_counts`, no array on the usual drain), else
+decoded with numpy in N and N·m (:class:`~netft_node.batches.WrenchBatch`). When no
 record arrives for ``receive_timeout`` (steady clock)
 the data is stale: the listener is told and the stream is requested again with a doubling
-back-off until records flow again.
+back-off until records flow again. How long it sleeps between drains is
+:mod:`netft_node.wakeups`'s.
+
+The names that lived here before the module was split (the batches, the wake-up trackers,
+``Decimator``, ``SoftwareTare``) are imported from here still.
 """
 
 from __future__ import annotations
@@ -25,17 +30,33 @@ import socket
 import struct
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import reduce
-from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from netft_node import rdt
+from netft_node.averaging import Decimator, SoftwareTare
+from netft_node.batches import RawBatch, ReceiverListener, WrenchBatch
 from netft_node.calibration import Calibration
 from netft_node.errors import CalibrationError, NetFTError, RdtProtocolError
+from netft_node.wakeups import (
+    Lateness,
+    RecordRate,
+    RecordSchedule,
+    WakeMargin,
+    late_sleep,
+    sleep_before_record,
+    sleep_for_records,
+)
+
+__all__ = [
+    "DEFAULT_RCVBUF", "Decimator", "Lateness", "NetFTReceiver", "RawBatch", "ReceiverListener",
+    "ReceiverStats", "RecordRate", "RecordSchedule", "SoftwareTare", "WakeMargin",
+    "WrenchBatch", "last_arrival_ns", "late_sleep", "sleep_before_record",
+    "sleep_for_records",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -73,91 +94,6 @@ def _name_os_thread(name: str) -> None:
         libc.prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-class WrenchBatch(NamedTuple):
-    """Records received together, in arrival order.
-
-    Attributes:
-        wrench: (n, 6) Fx, Fy, Fz [N], Tx, Ty, Tz [N·m] in ft_sensor.
-        status: (n,) status words.
-        rdt_sequence: (n,) sequence numbers.
-        t_receive: steady-clock time the batch was read [s].
-        status_or: the OR of the batch's status words (0: every record is fault-free), so
-            that a listener tests one int instead of the array on every batch.
-        arrival_ns: kernel receive time of the batch's last datagram [ns, system clock]
-            when ``NetFTReceiver.stamp_arrivals`` is on and the kernel gave one, else 0.
-    """
-
-    wrench: np.ndarray
-    status: np.ndarray
-    rdt_sequence: np.ndarray
-    t_receive: float
-    status_or: int
-    arrival_ns: int = 0
-
-
-class RawBatch(NamedTuple):
-    """Records received together, still in the receiver's buffer: what a listener with an
-    ``on_raw_batch`` method gets instead of a :class:`WrenchBatch`.
-
-    The usual drain then costs no array at all: its records as ints from one ``struct``
-    call (:func:`netft_node.rdt.record_ints`), which :meth:`Decimator.push_counts` sums
-    into averages directly. ``data`` is valid only during the call (the buffer is reused);
-    :meth:`decoded` gives the arrays of the general path.
-
-    Attributes:
-        data: the receive buffer; the records are its first ``count * RECORD_SIZE`` bytes.
-        count: number of records.
-        ints: ``rdt.record_ints`` of them (rdt_sequence, status, six counts a record).
-        scale: (6,) SI units per count (N, N·m).
-        t_receive, status_or, arrival_ns: as in :class:`WrenchBatch`.
-    """
-
-    data: bytearray
-    count: int
-    ints: tuple[int, ...]
-    scale: np.ndarray
-    t_receive: float
-    status_or: int
-    arrival_ns: int = 0
-
-    @property
-    def rdt_sequence(self) -> tuple[int, ...]:
-        return self.ints[0::rdt.RECORD_INTS]
-
-    @property
-    def status(self) -> tuple[int, ...]:
-        return self.ints[1::rdt.RECORD_INTS]
-
-    def decoded(self) -> WrenchBatch:
-        """The same records as a :class:`WrenchBatch` (:func:`netft_node.rdt.decode_batch`:
-        new arrays, valid after the call)."""
-        wrench, status, seq = rdt.decode_batch(self.data, self.count, self.scale)
-        return WrenchBatch(wrench, status, seq, self.t_receive, self.status_or,
-                           self.arrival_ns)
-
-
-class ReceiverListener(Protocol):
-    """What the receiver thread calls (from its own thread)."""
-
-    def on_batch(self, batch: WrenchBatch) -> None: ...
-
-    def on_stale(self, silence: float) -> None: ...
-
-    def on_fresh(self) -> None: ...
-
-    def on_calibration(self, calibration: Calibration | None, error: str | None) -> None: ...
-
-    # Optional: ``on_raw_batch(batch: RawBatch)``, called instead of ``on_batch``.
-    # Optional: ``records_wanted() -> int``, how many more records the listener needs for
-    # its next output (e.g. the rest of a decimated average), 0 for "no preference". With
-    # ``NetFTReceiver.record_rate`` set, the receiver then sleeps until they are due (plus
-    # a learnt margin, :class:`WakeMargin`) instead of ``batch_interval``: one wake-up per
-    # published message rather than one per millisecond, and the record that completes an
-    # average is read soon after it arrives. With ``NetFTReceiver.wake_lead`` set it wakes
-    # that long before the record is due on the sensor's own schedule
-    # (:class:`RecordSchedule`) and waits for it in poll: read as it arrives.
 
 
 @dataclass
@@ -616,325 +552,3 @@ class NetFTReceiver:
         with self._stats_lock:
             worst, self._stats.worst_status = self._stats.worst_status, 0
         return worst
-
-
-class RecordRate:
-    """Records per second over about the last second, from the receiver's record counter.
-
-    The receiver marks (time, records so far) at most every ``step`` [s], one comparison a
-    drain in between; the rate is the records since the oldest of the last ``marks`` marks
-    over the time since it, so it spans ``(marks - 1) * step`` to ``marks * step`` [s].
-
-    Args:
-        step: least time between two marks [s].
-        marks: marks kept (>= 2).
-    """
-
-    def __init__(self, step: float = 0.1, marks: int = 11) -> None:
-        if step <= 0 or marks < 2:
-            raise ValueError(f"bad record rate window: step {step} s, {marks} marks")
-        self.step = step
-        self._marks: deque[tuple[float, int]] = deque(maxlen=marks)
-        self.next_mark = -float("inf")   # [s] the receiver calls mark() from then on
-
-    def mark(self, t: float, records: int) -> float:
-        """Record ``records`` (a running total) at time ``t`` [s]; return the rate [Hz]
-        (0 until two marks span some time)."""
-        marks = self._marks
-        marks.append((t, records))
-        self.next_mark = t + self.step
-        t0, r0 = marks[0]
-        return (records - r0) / (t - t0) if t > t0 else 0.0
-
-
-def sleep_for_records(wanted: int, margin_records: float, record_rate: float,
-                      since_wake: float, arrival_age: float | None, longest: float) -> float:
-    """How long the receiver sleeps for ``wanted`` more records [s] (<= 0: read now).
-
-    They are due ``(wanted + margin_records) / record_rate`` after the last record read
-    arrived. With its kernel arrival time (``arrival_age`` [s] ago) that is the reference;
-    without it (None, or an age outside 0..``longest``: no stamp, a clock step) the wake-up
-    that read it, ``since_wake`` [s] ago, stands in for it, which adds that wake-up's own
-    lateness to the next one. Never longer than ``longest`` [s] from now.
-    """
-    due = (wanted + margin_records) / record_rate
-    if arrival_age is not None and 0.0 <= arrival_age <= longest:
-        return min(due - arrival_age, longest)
-    return min(due, longest) - since_wake
-
-
-def sleep_before_record(due_ns: int, now_ns: int, lead: float, record_rate: float,
-                        longest: float) -> float:
-    """How long the receiver sleeps to wake ``lead`` [s] before a record due at ``due_ns``
-    [ns, system clock; now ``now_ns``] (<= 0: wait for it in poll now).
-
-    The lead is at most 0.9 of a record period (``record_rate`` [Hz]): woken earlier, the
-    record before it would end the poll, a wake-up for nothing. Never longer than
-    ``longest`` [s].
-    """
-    lead = min(lead, 0.9 / record_rate)
-    return min((due_ns - now_ns) * 1e-9 - lead, longest)
-
-
-def late_sleep(due_ns: int, now_ns: int, lateness: float, longest: float) -> float:
-    """How long the receiver sleeps for a record due at ``due_ns`` [ns, system clock; now
-    ``now_ns``] that usually comes ``lateness`` [s] after it (<= 0: wait in poll now).
-    Never longer than ``longest`` [s]."""
-    return min((due_ns - now_ns) * 1e-9 + lateness, longest)
-
-
-class Lateness:
-    """How late the record that completes an output arrives against its due time.
-
-    A quantile tracker (as :class:`WakeMargin`): a later arrival than the estimate raises it
-    by ``quantile * step``, an earlier one lowers it by ``(1 - quantile) * step``; it
-    settles where ``quantile`` of the arrivals come before it. Bounded to 0..``ceiling``.
-
-    Args:
-        quantile: aimed share of records come by the estimate (0 < quantile < 1).
-        step: adaptation step [s].
-        ceiling: largest estimate [s].
-        least_sleep: a sleep for a late record shorter than this [s] is not worth a
-            wake-up of its own (the receiver waits in poll instead).
-    """
-
-    def __init__(self, quantile: float = 0.5, step: float = 20e-6, ceiling: float = 0.002,
-                 least_sleep: float = 50e-6) -> None:
-        if not (0 < quantile < 1 and step > 0 and ceiling >= 0 and least_sleep >= 0):
-            raise ValueError(f"bad lateness tracker: quantile {quantile}, step {step} s, "
-                             f"ceiling {ceiling} s, least_sleep {least_sleep} s")
-        self.quantile, self.step, self.ceiling = quantile, step, ceiling
-        self.least_sleep = least_sleep
-        self.seconds = 0.0
-
-    def observe(self, late: float) -> None:
-        """Account for one record that came ``late`` [s] after its due time."""
-        if late > self.seconds:
-            self.seconds += self.quantile * self.step
-        else:
-            self.seconds -= (1.0 - self.quantile) * self.step
-        self.seconds = min(max(self.seconds, 0.0), self.ceiling)
-
-
-class RecordSchedule:
-    """When the sensor's records arrive on time, learnt from kernel arrival stamps.
-
-    A sensor samples on its own clock: record ``s`` is sent at ``phase + s / rate``. A
-    record is late, never early (network and scheduler jitter, a sender that catches up in
-    bursts only add), so the phase is the smallest ``arrival - s / rate`` seen. It is kept
-    per bucket of ``window_s / buckets`` and taken over the last ``window_s``: a sensor
-    clock that drifts against the PC's is followed within a window, and a restarted stream
-    (numbered afresh) replaces the old one after one window (:meth:`reset` at once).
-
-    Args:
-        window_s: how far back the earliest arrival is looked for [s].
-        buckets: how many parts the window is kept in.
-    """
-
-    def __init__(self, window_s: float = 0.25, buckets: int = 5) -> None:
-        if window_s <= 0 or buckets < 1:
-            raise ValueError(f"bad record schedule window: {window_s} s in {buckets} buckets")
-        self._bucket_ns = max(1, int(window_s * 1e9 / buckets))
-        self._buckets: deque[tuple[int, int]] = deque(maxlen=buckets)  # (bucket, phase ns)
-        self._rate = 0.0
-        self._period_ns = 0.0
-
-    def reset(self) -> None:
-        """Forget the phase (a new stream)."""
-        self._buckets.clear()
-
-    def observe(self, sequence: int, arrival_ns: int, record_rate: float) -> None:
-        """Account for record ``sequence`` that arrived at ``arrival_ns`` [ns, system
-        clock] at the nominal ``record_rate`` [Hz] (another rate: the phase starts afresh).
-        """
-        if record_rate != self._rate:
-            self._rate, self._period_ns = record_rate, 1e9 / record_rate
-            self._buckets.clear()
-        phase = arrival_ns - round(sequence * self._period_ns)
-        bucket = arrival_ns // self._bucket_ns
-        buckets = self._buckets
-        if buckets and buckets[-1][0] == bucket:
-            if phase < buckets[-1][1]:
-                buckets[-1] = (bucket, phase)
-        else:
-            buckets.append((bucket, phase))
-
-    def due_ns(self, sequence: int) -> int | None:
-        """When record ``sequence`` arrives if on time [ns, system clock]; None before any
-        record was observed."""
-        buckets = self._buckets
-        if not buckets:
-            return None
-        newest = buckets[-1][0]
-        phase = min(p for b, p in buckets if newest - b < buckets.maxlen)
-        return phase + round(sequence * self._period_ns)
-
-
-class WakeMargin:
-    """How far past the nominal arrival of the wanted records the receiver sleeps.
-
-    Records do not arrive on their nominal times: the sensor (or the emulator) sends in
-    bursts, the network and the scheduler add jitter. Waking before the wanted record is
-    there costs a second wake-up for nothing; waking much later delays the output. This
-    is a quantile tracker of the lateness: an early wake-up raises the margin by
-    ``share_on_time * step`` records, an on-time one lowers it by ``(1 - share_on_time) *
-    step``; it settles where about ``1 - share_on_time`` of the wake-ups come early.
-
-    Args:
-        floor: least margin [records].
-        ceiling_s: largest margin [s] (converted with the record rate; 0: the floor).
-        step: adaptation step [records].
-        share_on_time: aimed share of on-time wake-ups (0 < share < 1).
-    """
-
-    def __init__(self, floor: float = 0.2, ceiling_s: float = 0.001, step: float = 0.25,
-                 share_on_time: float = 0.9) -> None:
-        if not (0 < share_on_time < 1 and step > 0 and floor >= 0 and ceiling_s >= 0):
-            raise ValueError(f"bad wake margin: floor {floor}, ceiling {ceiling_s} s, "
-                             f"step {step}, share_on_time {share_on_time}")
-        self.floor, self.ceiling_s, self.step = floor, ceiling_s, step
-        self.share_on_time = share_on_time
-        self.records = floor
-
-    def observe(self, early: bool, record_rate: float) -> None:
-        """Account for one wake-up after a sleep for wanted records.
-
-        Args:
-            early: fewer records had arrived than were waited for.
-            record_rate: nominal record rate [Hz] (bounds the margin to ``ceiling_s``).
-        """
-        if early:
-            self.records += self.share_on_time * self.step
-        else:
-            self.records -= (1.0 - self.share_on_time) * self.step
-        ceiling = max(self.floor, self.ceiling_s * record_rate)
-        self.records = min(max(self.records, self.floor), ceiling)
-
-
-class Decimator:
-    """Average every ``factor`` consecutive rows of (n, 6) batches (factor 1: pass-through).
-
-    The open average is kept as its six running sums (Python floats, its rows added in
-    order), so a batch costs no array: :meth:`push_counts` adds ``counts * scale`` straight
-    from the ints of :func:`netft_node.rdt.record_ints`, :meth:`push` the rows of an array,
-    and the two may follow each other. Either way an average is the sum of its rows in
-    order, divided by ``factor``: to the bit the float64 of ``rows.sum(axis=0) / factor``
-    (numpy sums a (n, 6) array row by row), whatever the batching.
-
-    Args:
-        factor: rows per average (>= 1).
-    """
-
-    def __init__(self, factor: int) -> None:
-        if factor < 1:
-            raise ValueError(f"decimation factor {factor} must be >= 1")
-        self.factor = factor
-        self._sums = _NO_SUMS   # running sums of the open average, one per axis
-        self._count = 0         # rows in them
-        self._scale: np.ndarray | None = None
-        self._muls: list = []   # the scale's float multiplications, per axis
-
-    def clear(self) -> None:
-        """Drop a partial average (after stale data: never mix old and new records)."""
-        self._sums, self._count = _NO_SUMS, 0
-
-    @property
-    def missing(self) -> int:
-        """Rows still needed to complete the next average (``factor`` when none is open)."""
-        return self.factor - self._count
-
-    def push(self, rows: np.ndarray) -> np.ndarray:
-        """Return the (m, 6) averages completed by ``rows`` (n, 6) [any unit]."""
-        if self.factor == 1:
-            return rows
-        columns = rows.T.tolist()
-        out = self._add(len(rows), lambda j, a, b: columns[j][a:b])
-        return np.array(out).reshape(-1, 6)
-
-    def push_counts(self, ints: tuple[int, ...], scale: np.ndarray) -> list[list[float]]:
-        """Return the averages completed by records given as ``rdt.record_ints`` (six
-        lists of floats each), their counts times ``scale`` ((6,) units per count)."""
-        if scale is not self._scale:
-            self._scale, self._muls = scale, [float(x).__mul__ for x in scale]
-        muls, step = self._muls, rdt.RECORD_INTS
-        n = len(ints) // step
-        if self.factor == 1:
-            return [[mul(c) for mul, c in zip(muls, ints[k + 2:k + step], strict=True)]
-                    for k in range(0, n * step, step)]
-        return self._add(n, lambda j, a, b: map(muls[j], ints[a * step + 2 + j:b * step:step]))
-
-    def _add(self, n: int, column: Callable[[int, int, int], Iterable[float]]
-             ) -> list[list[float]]:
-        # column(j, a, b): axis j of rows a .. b - 1, in order.
-        f, have, sums = self.factor, self._count, self._sums
-        out = []
-        a = 0
-        while a < n:
-            b = min(n, a + f - have)
-            sums = [reduce(operator.add, column(j, a, b), sums[j]) for j in range(6)]
-            have += b - a
-            a = b
-            if have == f:
-                out.append([x / f for x in sums])
-                sums, have = _NO_SUMS, 0
-        self._sums, self._count = sums, have
-        return out
-
-
-# -0.0 + x is x for every float x (also -0.0): the first row's values, as numpy's sum starts.
-_NO_SUMS = [-0.0] * 6
-_NO_ROWS = np.empty((0, 6))
-_NO_ROWS.flags.writeable = False
-
-
-class SoftwareTare:
-    """A software zero: averages N samples on request and subtracts them afterwards."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.offset = np.zeros(6)
-        self._want = 0
-        self._sum = np.zeros(6)
-        self._count = 0
-        self._done = threading.Event()
-        self._done.set()
-
-    @property
-    def active(self) -> bool:
-        """A tare is being taken (rows offered to :meth:`feed` are used); a lock-free read."""
-        return bool(self._want)
-
-    def request(self, samples: int) -> threading.Event:
-        """Start averaging the next ``samples`` rows; the event is set when the tare is taken.
-        """
-        if samples < 1:
-            raise ValueError(f"tare samples {samples} must be >= 1")
-        with self._lock:
-            self._want, self._sum, self._count = samples, np.zeros(6), 0
-            self._done = threading.Event()
-            return self._done
-
-    def cancel(self) -> None:
-        """Abandon a tare in progress (the offset stays as it was)."""
-        with self._lock:
-            self._want = 0
-
-    def clear(self) -> None:
-        """Set the offset to zero."""
-        with self._lock:
-            self.offset = np.zeros(6)
-
-    def feed(self, rows: np.ndarray) -> None:
-        """Offer raw (n, 6) rows to a tare in progress."""
-        if not self._want:
-            return
-        with self._lock:
-            if not self._want:
-                return
-            take = rows[: self._want - self._count]
-            self._sum = self._sum + take.sum(axis=0)
-            self._count += len(take)
-            if self._count >= self._want:
-                self.offset = self._sum / self._count
-                self._want = 0
-                self._done.set()
