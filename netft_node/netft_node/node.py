@@ -37,17 +37,16 @@ from ff_params.ros import declare as declare_parameters
 from ff_shutdown import CLEANUP_LIMIT, StopSignals, enable_stack_dumps
 from netft_node import params as P
 from netft_node import rdt, trace
-from netft_node.averaging import Decimator, SoftwareTare
 from netft_node.batches import RawBatch, WrenchBatch
 from netft_node.calibration import Calibration, fetch_calibration
 from netft_node.cdr import row_stamps
 from netft_node.errors import CalibrationError, NetFTError, ParameterError
 from netft_node.kalman import WrenchKalman
 from netft_node.receiver import NetFTReceiver
+from netft_node.routing import BatchRouter
 from netft_node.wakeups import WakeMargin
 
 NODE_NAME = "netft_node"
-_ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
 
 
 class NetFTNode(Node):
@@ -63,20 +62,12 @@ class NetFTNode(Node):
         self._calibration: Calibration | None = None
         self._calibration_error = ""
         self._rate = 0.0
-        self._decimator = Decimator(1)
-        self._kalman: WrenchKalman | None = None
-        self._phase = 0
-        self._reset_kalman = False
-        self._tare = SoftwareTare()
-        self._offset = self._offset_values = None   # the tare offset, and as floats
+        # Decimation, tare, Kalman and the faulty records' drop: the ROS-free part of the
+        # receiver thread's work; this node is its sink (stamps, publishes, logs).
+        self._router = BatchRouter(self, p.publish_faulty)
         self._stale = True
         self._stale_since = time.monotonic()
         self._ever_fresh = False
-        self._start_tare: threading.Event | None = None
-        self._start_tare_announced = False
-        self._published = 0
-        self._published_filtered = 0
-        self._dropped_faulty = 0
         self._last_level = None
         # The wrench topics are published as serialized CDR (one struct call per message,
         # ff_cdr); subscribers receive ordinary WrenchStamped messages.
@@ -148,15 +139,15 @@ class NetFTNode(Node):
             return
         rate = p.sensor_rate or calibration.rdt_rate or 0.0
         factor = max(1, round(rate / p.publish_rate)) if p.publish_rate > 0 else 1
+        kalman = None
+        if p.kalman.enabled:
+            k = p.kalman
+            kalman = WrenchKalman(rate, k.model, k.process_noise_force, k.process_noise_torque,
+                                  k.measurement_noise_force, k.measurement_noise_torque)
         with self._lock:
             self._calibration, self._calibration_error, self._rate = calibration, "", rate
-            self._decimator = Decimator(factor)
+            self._router.configure(factor, kalman)
             self.receiver.record_rate = rate
-            if p.kalman.enabled:
-                k = p.kalman
-                self._kalman = WrenchKalman(rate, k.model, k.process_noise_force,
-                                            k.process_noise_torque, k.measurement_noise_force,
-                                            k.measurement_noise_torque)
         self.get_logger().info(f"calibration: {calibration.describe()}; "
                                f"publishing every {factor} record(s)")
 
@@ -165,27 +156,7 @@ class NetFTNode(Node):
         if not self.context.ok():
             return  # shutting down (SIGINT shuts the context before destroy_node runs)
         try:
-            if ((batch.status_or & _ERROR_BITS and not self.p.publish_faulty)
-                    or self._kalman is not None or self._tare.active
-                    or (self._start_tare is not None and not self._start_tare_announced)):
-                self._on_batch(batch.decoded())   # records to drop, filter or tare: arrays
-                return
-            # The usual drain: the averages summed from the records' ints, no array.
-            stamp_ns = (time.time_ns() if self._system_clock
-                        else self.get_clock().now().nanoseconds)
-            decimator = self._decimator
-            averages = decimator.push_counts(batch.ints, batch.scale)
-            if averages:
-                offset = self._tare.offset
-                if offset is not self._offset:
-                    self._offset, self._offset_values = offset, offset.tolist()
-                values = self._offset_values
-                self._publish_rows(self._pub, [[a - o for a, o in zip(row, values, strict=True)]
-                                               for row in averages],
-                                   stamp_ns, decimator.factor)
-                self._published += len(averages)   # written by this thread only
-                if self._trace is not None:
-                    self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
+            self._router.on_raw_batch(batch)
         except _rclpy.RCLError:
             if self.context.ok():
                 raise
@@ -194,60 +165,37 @@ class NetFTNode(Node):
         if not self.context.ok():
             return
         try:
-            self._on_batch(batch)
+            self._router.on_batch(batch)
         except _rclpy.RCLError:
             if self.context.ok():
                 raise
 
-    def _on_batch(self, batch: WrenchBatch) -> None:
-        wrench, status = batch.wrench, batch.status
-        if batch.status_or & _ERROR_BITS and not self.p.publish_faulty:
-            keep = (status & _ERROR_BITS) == 0
-            with self._lock:
-                self._dropped_faulty += int(len(keep) - keep.sum())
-            self.get_logger().error(
-                f"sensor status {rdt.describe_status(int(status[~keep][-1]))}: records not "
-                "published", throttle_duration_sec=2.0)
-            self._maybe_publish_diagnostics()
-            wrench = wrench[keep]
-            if not len(wrench):
-                return
-        self._tare.feed(wrench)
-        start_tare = self._start_tare
-        if start_tare is not None and start_tare.is_set() and not self._start_tare_announced:
-            self._start_tare_announced = True
-            self._publish_bias_offset(self._tare.offset)
-        offset = self._tare.offset
-        # Attribute reads are atomic: the lock only for the read-and-clear of the flag.
-        decimator, kalman = self._decimator, self._kalman
-        if self._reset_kalman:
-            with self._lock:
-                reset_kalman, self._reset_kalman = self._reset_kalman, False
-            if reset_kalman and kalman is not None:
-                kalman.reset()  # here, in the thread that runs the filter
-        stamp_ns = time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
-        averaged = decimator.push(wrench)
-        if len(averaged):
-            self._publish_rows(self._pub, (averaged - offset).tolist(), stamp_ns,
-                               decimator.factor)
-            self._published += len(averaged)   # written by this thread only
-            if self._trace is not None:
-                self._trace.published(batch.arrival_ns, stamp_ns, time.time_ns())
-        if kalman is not None:
-            filtered = kalman.filter(wrench)
-            n = decimator.factor
-            picks = np.flatnonzero((self._phase + np.arange(1, len(wrench) + 1)) % n == 0)
-            self._phase = (self._phase + len(wrench)) % n
-            if len(picks):
-                self._publish_rows(self._fpub, (filtered[picks] - offset).tolist(), stamp_ns,
-                                   n)
-                self._published_filtered += len(picks)
-
     def records_wanted(self) -> int:
         """Records still needed to complete the next published average (the receiver
         sleeps until they are due); 0 (no preference) when every record is published."""
-        decimator = self._decimator      # an atomic read: no lock on this path
-        return decimator.missing if decimator.factor > 1 else 0
+        return self._router.records_wanted()
+
+    # --- the router's sink (receiver thread) --------------------------------------------
+    def stamp_ns(self) -> int:
+        return time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
+
+    def publish_wrench(self, rows: list[list[float]], stamp_ns: int, factor: int,
+                       arrival_ns: int) -> None:
+        self._publish_rows(self._pub, rows, stamp_ns, factor)
+        if self._trace is not None:
+            self._trace.published(arrival_ns, stamp_ns, time.time_ns())
+
+    def publish_filtered(self, rows: list[list[float]], stamp_ns: int, factor: int) -> None:
+        self._publish_rows(self._fpub, rows, stamp_ns, factor)
+
+    def report_faulty(self, status: int) -> None:
+        self.get_logger().error(
+            f"sensor status {rdt.describe_status(status)}: records not published",
+            throttle_duration_sec=2.0)
+        self._maybe_publish_diagnostics()
+
+    def start_tare_taken(self, offset: np.ndarray) -> None:
+        self._publish_bias_offset(offset)
 
     def _publish_rows(self, pub, values: list[list[float]], stamp_ns: int, factor: int
                       ) -> None:
@@ -265,11 +213,8 @@ class NetFTNode(Node):
     def on_stale(self, silence: float) -> None:
         with self._lock:
             self._stale, self._stale_since = True, time.monotonic() - silence
-            self._decimator.clear()
-            self._phase = 0
-            if self._kalman is not None:
-                self._kalman.reset()  # on_stale runs in the receiver thread, as filter()
-        self._tare.cancel()
+            self._router.clear()  # on_stale runs in the receiver thread, as the filter
+        self._router.tare.cancel()
         self.get_logger().error(
             f"no record from {self.p.sensor_host}:{self.p.rdt_port} for {silence:.3f} s: "
             "data stale, nothing published, re-requesting the stream",
@@ -282,10 +227,8 @@ class NetFTNode(Node):
             self._ever_fresh = True
         self.get_logger().info("records arriving: data fresh")
         self._maybe_publish_diagnostics(force=True)
-        start_tare = self._start_tare
-        if self.p.bias_on_start and (start_tare is None or not start_tare.is_set()):
-            # Once, when data first arrives; again if staleness cut that tare short.
-            self._start_tare = self._tare.request(self.p.bias_samples)
+        # Once, when data first arrives; again if staleness cut that tare short.
+        if self.p.bias_on_start and self._router.tare_on_start(self.p.bias_samples):
             self.get_logger().info(f"bias_on_start: tare over {self.p.bias_samples} records")
 
     # --- parameters ---------------------------------------------------------------------
@@ -317,9 +260,8 @@ class NetFTNode(Node):
             except NetFTError as err:
                 response.success, response.message = False, str(err)
                 return response
-            self._tare.clear()
-            with self._lock:
-                self._reset_kalman = True  # the output jumps: restart the filter at rest
+            self._router.tare.clear()
+            self._router.reset_kalman_next()  # the output jumps: restart the filter at rest
             # What the box removed is not reported by RDT: consumers are told no software
             # tare is active; a model of raw readings must be recalibrated after this.
             self._publish_bias_offset(np.zeros(6))
@@ -328,15 +270,16 @@ class NetFTNode(Node):
                                 "(recalibrate the tool offsets: the box's bias is not known)")
             self.get_logger().warning(response.message)
             return response
-        done = self._tare.request(p.bias_samples)
+        tare = self._router.tare
+        done = tare.request(p.bias_samples)
         timeout = p.bias_samples / max(rate, 1.0) + 2 * p.receive_timeout + 0.5
         if not done.wait(timeout):
-            self._tare.cancel()
+            tare.cancel()
             response.success = False
             response.message = (f"tare of {p.bias_samples} records not complete within "
                                 f"{timeout:.2f} s: kept the previous one")
             return response
-        offset = self._tare.offset
+        offset = tare.offset
         self._publish_bias_offset(offset)
         response.success = True
         response.message = (f"tare over {p.bias_samples} records: force "
@@ -388,10 +331,13 @@ class NetFTNode(Node):
         level, message = self._level()
         s = self.receiver.stats()
         worst = self.receiver.reset_worst_status() | s.last_status
+        router = self._router
         with self._lock:
             self._last_level = level
-            published, filtered = self._published, self._published_filtered
-            dropped, rate = self._dropped_faulty, self._rate
+            rate = self._rate
+        with router.lock:
+            dropped = router.dropped_faulty
+        published, filtered = router.published, router.published_filtered
         p = self.p
         status = DiagnosticStatus(name="netft_node: Net F/T sensor",
                                   hardware_id=f"netft@{p.sensor_host}:{p.rdt_port}")
@@ -411,7 +357,7 @@ class NetFTNode(Node):
             "faults": ",".join(rdt.decode_status(worst)),
             "records_not_published_faulty": dropped, "published": published,
             "published_filtered": filtered, "publish_rate_hz": p.publish_rate,
-            "sensor_rate_hz": rate, "tare": np.round(self._tare.offset, 5).tolist(),
+            "sensor_rate_hz": rate, "tare": np.round(router.tare.offset, 5).tolist(),
             "calibration": s.calibration.describe() if s.calibration else s.calibration_error,
         }
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

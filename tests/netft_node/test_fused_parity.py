@@ -4,7 +4,10 @@ the same status words and counters, over seeded streams through a real UDP socke
 
 The old path is kept here as it was (decode_batch, SequenceTracker.update on the arrays,
 the OR of the status array, the open-buffer Decimator, the node's fault filter and tare
-offset) and fed the same records in the same order as the receiver's drains.
+offset) and fed the same records in the same order as the receiver's drains. The new path
+is the node's own: the receiver's batches go through netft_node.routing.BatchRouter (both
+routes, the faulty records' drop, the tare offset) as NetFTNode.on_raw_batch hands them on;
+only the sink that stamps and publishes is this test's.
 """
 
 import socket
@@ -15,7 +18,8 @@ from rdt_stream import CAL
 
 from netft_node import rdt
 from netft_node.calibration import Calibration
-from netft_node.receiver import Decimator, NetFTReceiver, RawBatch, WrenchBatch
+from netft_node.receiver import NetFTReceiver
+from netft_node.routing import BatchRouter
 
 _ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK     # as netft_node.node
 _NO_ROWS = np.empty((0, 6))
@@ -88,41 +92,38 @@ class OldPath:
             self.out.append(averaged - self.offset)
 
 
-class NewPath:
-    """What netft_node.node does with the receiver's batches: on_raw_batch's two routes."""
+class Collected:
+    """The router's sink: the rows it would publish, in order, and the faulty reports."""
 
-    def __init__(self, factor: int, offset: np.ndarray, publish_faulty: bool) -> None:
-        self.decimator = Decimator(factor)
-        self.offset, self.publish_faulty = offset, publish_faulty
-        self.values = offset.tolist()
-        self.dropped_faulty = 0
+    def __init__(self) -> None:
         self.out: list[np.ndarray] = []
-        self.raw_batches = 0
+        self.faulty_reports = 0
 
-    def records_wanted(self) -> int:
-        return self.decimator.missing if self.decimator.factor > 1 else 0
+    def stamp_ns(self) -> int:
+        return 0
 
-    def on_raw_batch(self, batch: RawBatch) -> None:
+    def publish_wrench(self, rows, stamp_ns, factor, arrival_ns) -> None:
+        self.out.append(np.array(rows))
+
+    def publish_filtered(self, rows, stamp_ns, factor) -> None:
+        raise AssertionError("no Kalman filter here")
+
+    def report_faulty(self, status) -> None:
+        self.faulty_reports += 1
+
+    def start_tare_taken(self, offset) -> None:
+        raise AssertionError("no tare asked for")
+
+
+class Counted(BatchRouter):
+    """The node's router, counting the batches the receiver hands it (and the receiver's
+    other calls, which the node keeps for itself, as no-ops)."""
+
+    raw_batches = 0
+
+    def on_raw_batch(self, batch) -> None:
         self.raw_batches += 1
-        if batch.status_or & _ERROR_BITS and not self.publish_faulty:
-            self.on_batch(batch.decoded())
-            return
-        averages = self.decimator.push_counts(batch.ints, batch.scale)
-        if averages:
-            self.out.append(np.array([[a - o for a, o in zip(row, self.values, strict=True)]
-                                      for row in averages]))
-
-    def on_batch(self, batch: WrenchBatch) -> None:
-        wrench = batch.wrench
-        if batch.status_or & _ERROR_BITS and not self.publish_faulty:
-            keep = (batch.status & _ERROR_BITS) == 0
-            self.dropped_faulty += int(len(keep) - keep.sum())
-            wrench = wrench[keep]
-            if not len(wrench):
-                return
-        averaged = self.decimator.push(wrench)
-        if len(averaged):
-            self.out.append(averaged - self.offset)
+        super().on_raw_batch(batch)
 
     def on_stale(self, silence: float) -> None: ...
 
@@ -169,7 +170,10 @@ def test_the_fused_drain_is_the_old_path_bit_for_bit(factor, calibration, publis
     scale = calibration.scale()
     offset = rng.normal(size=6)
     old = OldPath(factor, scale, offset, publish_faulty)
-    new = NewPath(factor, offset, publish_faulty)
+    sink = Collected()
+    new = Counted(sink, publish_faulty)
+    new.configure(factor, None)
+    new.tare.offset = offset     # what a taken tare leaves (the fused route subtracts it)
     sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sensor.bind(("127.0.0.1", 0))
     r = NetFTReceiver("127.0.0.1", sensor.getsockname()[1], lambda: calibration, new)
@@ -196,9 +200,9 @@ def test_the_fused_drain_is_the_old_path_bit_for_bit(factor, calibration, publis
                 continue              # held (undecoded) or nothing: nothing delivered yet
             old.drain(pending, len(pending) // rdt.RECORD_SIZE)
             pending = b""
-            if rng.random() < 0.01:   # stale: both drop the open average
+            if rng.random() < 0.01:   # stale: both drop the open average (the node's on_stale)
                 old.decimator.clear()
-                new.decimator.clear()
+                new.clear()
         r._hold_for = 0
         r._drain(0.0)
         if pending:
@@ -207,8 +211,8 @@ def test_the_fused_drain_is_the_old_path_bit_for_bit(factor, calibration, publis
         r.stop()
         sensor.close()
     assert new.raw_batches > 100
-    assert len(new.out) == len(old.out) > 0
-    for got, want in zip(new.out, old.out, strict=True):
+    assert len(sink.out) == len(old.out) > 0
+    for got, want in zip(sink.out, old.out, strict=True):
         np.testing.assert_array_equal(got, want)
     s, t = r.stats(), old.tracker
     assert (s.lost, s.reordered, s.duplicated) == (t.lost, t.reordered, t.duplicated)
@@ -216,4 +220,6 @@ def test_the_fused_drain_is_the_old_path_bit_for_bit(factor, calibration, publis
     assert s.records == old.records == 6000
     assert (s.last_status, r.reset_worst_status()) == (old.last_status, old.worst_status)
     assert new.dropped_faulty == old.dropped_faulty
+    assert (sink.faulty_reports > 0) == (old.dropped_faulty > 0)
+    assert new.published == sum(len(rows) for rows in sink.out)
     assert s.bad_datagrams > 0 and s.records == r._tracker.received
