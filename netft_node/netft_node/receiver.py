@@ -98,7 +98,17 @@ def _name_os_thread(name: str) -> None:
 
 @dataclass
 class ReceiverStats:
-    """Counters of the receiver (a snapshot; cumulative since start)."""
+    """The receiver's counters and state, as :meth:`NetFTReceiver.stats` copies them.
+
+    Counts since the receiver was made: datagrams, records, bad_datagrams,
+    stream_requests, refused, the wake-up counts, and from the sequence tracker lost,
+    reordered, duplicated (``lost`` goes down again when a late record fills its gap).
+    State as last seen: stale, last_status, last_bad (the last bad datagram's error),
+    rate [Hz] (records over about the last second), calibration, calibration_error.
+    worst_status: the OR of the status words since the last
+    :meth:`NetFTReceiver.reset_worst_status`. ``extra`` is not used by the receiver (and
+    not copied: a copy shares the dict).
+    """
 
     datagrams: int = 0
     records: int = 0
@@ -251,7 +261,19 @@ class NetFTReceiver:
         self.send(rdt.Command.SET_SOFTWARE_BIAS)
 
     def stats(self) -> ReceiverStats:
-        """Return a snapshot of the counters."""
+        """Return a copy of the counters (a new :class:`ReceiverStats`); any thread may call.
+
+        Not one instant's: each field is a value it had during the call, but the receiver
+        thread does not stop for the copy. It writes the per-drain counters (datagrams,
+        bad_datagrams, refused, last_bad, records, last_status, rate, due_wakes,
+        early_wakes, lead_wakes) without ``_stats_lock``, and lost, reordered and duplicated
+        are read from the sequence tracker after the lock is released; a copy taken during
+        a drain may hold that drain's datagrams but not yet its records, or a gap's loss and
+        not yet the late record's reorder. The fields written under the lock (stale,
+        stream_requests, calibration, calibration_error, worst_status, late_sleeps) are one
+        consistent state. Good for diagnostics and tests that wait for a count; a figure
+        that needs two counters of one drain is not in it.
+        """
         with self._stats_lock:
             s = ReceiverStats(**{k: getattr(self._stats, k)
                                  for k in self._stats.__dataclass_fields__})
