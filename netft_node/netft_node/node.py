@@ -62,9 +62,6 @@ class NetFTNode(Node):
         self._calibration: Calibration | None = None
         self._calibration_error = ""
         self._rate = 0.0
-        # Decimation, tare, Kalman and the faulty records' drop: the ROS-free part of the
-        # receiver thread's work; this node is its sink (stamps, publishes, logs).
-        self._router = BatchRouter(self, p.publish_faulty)
         self._stale = True
         self._stale_since = time.monotonic()
         self._ever_fresh = False
@@ -79,6 +76,11 @@ class NetFTNode(Node):
         # ROS time is the system clock unless use_sim_time (fixed at start, like every
         # parameter of this node): then the stamp is one time_ns() call, not a Time object.
         self._system_clock = not self.get_parameter("use_sim_time").value
+        # Decimation, tare, Kalman and the faulty records' drop: the ROS-free part of the
+        # receiver thread's work; this node is its sink (publishes, logs).
+        self._router = BatchRouter(
+            self, p.publish_faulty,
+            time.time_ns if self._system_clock else lambda: self.get_clock().now().nanoseconds)
         self._pub = self.create_publisher(WrenchStamped, "/netft/wrench", 10)
         self._fpub = (self.create_publisher(WrenchStamped, "/netft/wrench_filtered", 10)
                       if p.kalman.enabled else None)
@@ -176,9 +178,6 @@ class NetFTNode(Node):
         return self._router.records_wanted()
 
     # --- the router's sink (receiver thread) --------------------------------------------
-    def stamp_ns(self) -> int:
-        return time.time_ns() if self._system_clock else self.get_clock().now().nanoseconds
-
     def publish_wrench(self, rows: list[list[float]], stamp_ns: int, factor: int,
                        arrival_ns: int) -> None:
         self._publish_rows(self._pub, rows, stamp_ns, factor)

@@ -2,8 +2,9 @@
 topics, the faulty records' drop, the tare and the Kalman filter.
 
 :class:`BatchRouter` is the node's part of the receiver thread's work; the node gives it a
-:class:`RouterSink` that stamps and publishes (ROS) and keeps the rest here, so that a test
-drives the node's own routing without a ROS context (tests/netft_node/test_fused_parity.py).
+:class:`RouterSink` that publishes (ROS) and a clock for the stamps, and keeps the rest
+here, so that a test drives the node's own routing without a ROS context
+(tests/netft_node/test_fused_parity.py).
 
 The usual drain takes the fused route: its averages summed straight from the records' ints
 (:meth:`~netft_node.averaging.Decimator.push_counts`), no array. Records to drop (an error
@@ -14,6 +15,8 @@ status, unless ``publish_faulty``), to filter (Kalman) or to tare take the array
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -28,12 +31,8 @@ ERROR_BITS = 0xFFFFFFFF & ~rdt.STATUS_WARNING_MASK
 
 
 class RouterSink(Protocol):
-    """What :class:`BatchRouter` hands on (the node: stamps, DDS, its log and diagnostics);
-    called in the receiver thread."""
-
-    def stamp_ns(self) -> int:
-        """The stamp of the rows published from the batch at hand [ns, ROS time]."""
-        ...
+    """What :class:`BatchRouter` hands on (the node: DDS, its log and diagnostics); called
+    in the receiver thread."""
 
     def publish_wrench(self, rows: list[list[float]], stamp_ns: int, factor: int,
                        arrival_ns: int) -> None:
@@ -64,12 +63,16 @@ class BatchRouter:
     ``dropped_faulty`` and the Kalman reset (:meth:`reset_kalman_next`).
 
     Args:
-        sink: stamps and publishes.
+        sink: publishes.
         publish_faulty: publish records with error bits too.
+        stamp_ns: the stamp of the rows published from the batch at hand [ns, ROS time];
+            ``time.time_ns`` itself when ROS time is the system clock (one C call a batch).
     """
 
-    def __init__(self, sink: RouterSink, publish_faulty: bool) -> None:
+    def __init__(self, sink: RouterSink, publish_faulty: bool,
+                 stamp_ns: Callable[[], int] = time.time_ns) -> None:
         self._sink = sink
+        self._stamp_ns = stamp_ns
         self.publish_faulty = publish_faulty
         self.lock = threading.Lock()
         self.decimator = Decimator(1)
@@ -131,7 +134,7 @@ class BatchRouter:
             self.on_batch(batch.decoded())   # records to drop, filter or tare: arrays
             return
         # The usual drain: the averages summed from the records' ints, no array.
-        stamp_ns = self._sink.stamp_ns()
+        stamp_ns = self._stamp_ns()
         decimator = self.decimator
         averages = decimator.push_counts(batch.ints, batch.scale)
         if averages:
@@ -168,7 +171,7 @@ class BatchRouter:
                 reset_kalman, self._reset_kalman = self._reset_kalman, False
             if reset_kalman and kalman is not None:
                 kalman.reset()  # here, in the thread that runs the filter
-        stamp_ns = self._sink.stamp_ns()
+        stamp_ns = self._stamp_ns()
         averaged = decimator.push(wrench)
         if len(averaged):
             self._sink.publish_wrench((averaged - offset).tolist(), stamp_ns,

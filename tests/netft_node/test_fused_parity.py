@@ -7,7 +7,7 @@ the OR of the status array, the open-buffer Decimator, the node's fault filter a
 offset) and fed the same records in the same order as the receiver's drains. The new path
 is the node's own: the receiver's batches go through netft_node.routing.BatchRouter (both
 routes, the faulty records' drop, the tare offset) as NetFTNode.on_raw_batch hands them on;
-only the sink that stamps and publishes is this test's.
+only the sink that publishes is this test's.
 """
 
 import socket
@@ -98,9 +98,6 @@ class Collected:
     def __init__(self) -> None:
         self.out: list[np.ndarray] = []
         self.faulty_reports = 0
-
-    def stamp_ns(self) -> int:
-        return 0
 
     def publish_wrench(self, rows, stamp_ns, factor, arrival_ns) -> None:
         self.out.append(np.array(rows))
