@@ -48,6 +48,9 @@ from ff_shutdown import StopSignals, enable_stack_dumps
 READY_PERIOD = 0.05     # [s] readiness check until "ff_control ready"
 EXIT_CRASH = 3          # exit code after an uncaught exception (the robot was held)
 SIGNAL_POLL = 0.05      # [s] longest wait of the main loop before it looks at the signals
+#: [s] the GIL's switch interval (CPython's default 5 ms), as sim_cell and the bridge: the
+#: executor thread waits for the goal thread's Python at most this long.
+SWITCH_INTERVAL = 0.0005
 RESULT_FLUSH = 0.3      # [s] spinning after a goal's end at shutdown: its result goes out
 class _Handle:
     """The runner's view of a ServerGoalHandle; feedback stops once the node closes."""
@@ -432,6 +435,7 @@ def main(args=None) -> int:
     context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     signals = StopSignals()
     if signals.stopped_early("ff_control"):
         return 0

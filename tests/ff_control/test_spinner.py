@@ -119,3 +119,20 @@ def test_an_accepted_cancel_flags_the_running_goal_and_wakes_its_thread(rclpy_co
     finally:
         control.runner._run = None
         control.destroy_node()
+
+
+def test_main_sets_the_gils_switch_interval_before_anything_starts(monkeypatch):
+    # A stop signal before rclpy.init: main returns at once, after its process setup.
+    import sys
+
+    from ff_control import node
+
+    monkeypatch.setattr(node, "enable_stack_dumps", lambda: None)
+    monkeypatch.setattr(node.StopSignals, "stopped_early", lambda self, name: True)
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(0.005)            # CPython's default
+        assert node.main([]) == 0
+        assert sys.getswitchinterval() == pytest.approx(0.0005)    # as sim_cell, the bridge
+    finally:
+        sys.setswitchinterval(before)
