@@ -41,6 +41,7 @@ import time
 
 ENV = "FF_CONTROL_TRACE"
 SAMPLE_ENV = "FF_CONTROL_SAMPLE_TRACE"
+SAMPLE_BLOCK = 256      # sample rows formatted and written at a time (~0.5 s at 500 Hz)
 
 
 class IncrementTrace:
@@ -81,17 +82,33 @@ def from_env() -> IncrementTrace | None:
 
 
 class SampleTrace:
-    """Buffered append-only trace of the sample callbacks (one thread: the executor's)."""
+    """Buffered append-only trace of the sample callbacks (one thread: the executor's).
+
+    A callback appends its three numbers to a list; the lines are formatted and written
+    :data:`SAMPLE_BLOCK` rows at a time, so the benchmark that reads the trace measures less
+    of its own cost in the 500 Hz path (a line formatted and written per sample was ~2 % of
+    the executor thread's busy samples in py-spy). :meth:`close` writes what is left.
+    """
 
     def __init__(self, path: str) -> None:
         self.path = path
         self._file = open(path, "a", buffering=1 << 16, encoding="ascii")  # noqa: SIM115
+        self._rows: list[tuple[int, int, int]] = []
 
     def sample(self, start_ns: int, stamp_ns: int) -> None:
         """Record a callback that began at ``start_ns`` [monotonic ns] and ends now."""
-        self._file.write(f"{start_ns} {stamp_ns} {time.monotonic_ns() - start_ns}\n")
+        rows = self._rows
+        rows.append((start_ns, stamp_ns, time.monotonic_ns() - start_ns))
+        if len(rows) >= SAMPLE_BLOCK:
+            self._write()
+
+    def _write(self) -> None:
+        rows, self._rows = self._rows, []
+        self._file.write("".join(f"{a} {b} {c}\n" for a, b, c in rows))
 
     def close(self) -> None:
+        if not self._file.closed:
+            self._write()
         self._file.close()
 
 
