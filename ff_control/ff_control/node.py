@@ -33,7 +33,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from ff_control import events, params, trace
+from ff_control import affinity, events, params, trace
 from ff_control.averager import SampleAverager
 from ff_control.bridge_mover import BridgeMover
 from ff_control.emergency import EmergencyHold
@@ -445,6 +445,8 @@ def main(args=None) -> int:
     try:
         try:
             control = ControlNode()
+            # Before the sensing node, the executor and the goal thread start: they inherit it.
+            cpu = affinity.pin(control.config.pin_cpu)
             executor = make_executor(control.config.executor)
             spinner = Spinner(executor, control.config.executor == "events")
             control.wake_executor = spinner.wake
@@ -455,7 +457,8 @@ def main(args=None) -> int:
                               control.runner)
         control.attach(sensing)
         emergency = EmergencyHold(args)
-        control.get_logger().info(f"executor: {control.config.executor}")
+        control.get_logger().info(f"executor: {control.config.executor}, threads on CPU "
+                                  f"{'any' if cpu is None else cpu}")
         executor.add_node(control)
         executor.add_node(sensing)
         # Everything built so far lives as long as the process: keep it out of the cyclic

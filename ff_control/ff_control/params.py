@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from dataclasses import field, make_dataclass
 from typing import Any
 
+from ff_control import affinity
 from ff_control.errors import ParameterError
 from ff_params import Param
 from ff_params import defaults as _defaults
@@ -155,6 +156,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "with the middleware, no wait-set rebuild per wake-up); single_threaded: rclpy's "
        "Python SingleThreadedExecutor. Set at start only", choices=("events", "single_threaded"),
        read_only=True),
+    _p("pin_cpu", "str", "last", "the CPU every thread of ff_control runs on: '' not pinned, "
+       "'last' the highest-numbered CPU the process may use, or a CPU number (one core: "
+       "its threads' hand-overs wake no other core). Set at start only", read_only=True),
 )
 
 SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
@@ -183,6 +187,7 @@ def validate(values: Mapping[str, Any]) -> Config:
         ParameterError: an unknown name, a wrong type, a value out of bounds.
     """
     config = Config(**_validate(PARAMETERS, values, ParameterError, "ff_control"))
+    affinity.check_setting(config.pin_cpu)
     if not (config.contact_stiffness_min <= config.contact_stiffness
             <= config.contact_stiffness_max):
         raise ParameterError(f"contact_stiffness {config.contact_stiffness} N/m must lie in "
