@@ -33,7 +33,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from ff_control import events, params, trace
+from ff_control import affinity, events, params, trace
 from ff_control.averager import SampleAverager
 from ff_control.bridge_mover import BridgeMover
 from ff_control.emergency import EmergencyHold
@@ -48,6 +48,9 @@ from ff_shutdown import StopSignals, enable_stack_dumps
 READY_PERIOD = 0.05     # [s] readiness check until "ff_control ready"
 EXIT_CRASH = 3          # exit code after an uncaught exception (the robot was held)
 SIGNAL_POLL = 0.05      # [s] longest wait of the main loop before it looks at the signals
+#: [s] the GIL's switch interval (CPython's default 5 ms), as sim_cell and the bridge: the
+#: executor thread waits for the goal thread's Python at most this long.
+SWITCH_INTERVAL = 0.0005
 RESULT_FLUSH = 0.3      # [s] spinning after a goal's end at shutdown: its result goes out
 class _Handle:
     """The runner's view of a ServerGoalHandle; feedback stops once the node closes."""
@@ -441,6 +444,7 @@ def main(args=None) -> int:
     context go.
     """
     enable_stack_dumps()    # SIGUSR1: every thread's stack to the log (a hung stop says where)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     signals = StopSignals()
     if signals.stopped_early("ff_control"):
         return 0
@@ -450,6 +454,8 @@ def main(args=None) -> int:
     try:
         try:
             control = ControlNode()
+            # Before the sensing node, the executor and the goal thread start: they inherit it.
+            cpu = affinity.pin(control.config.pin_cpu)
             executor = make_executor(control.config.executor)
             spinner = Spinner(executor, control.config.executor == "events")
             control.wake_executor = spinner.wake
@@ -460,7 +466,8 @@ def main(args=None) -> int:
                               control.runner)
         control.attach(sensing)
         emergency = EmergencyHold(args)
-        control.get_logger().info(f"executor: {control.config.executor}")
+        control.get_logger().info(f"executor: {control.config.executor}, threads on CPU "
+                                  f"{'any' if cpu is None else cpu}")
         executor.add_node(control)
         executor.add_node(sensing)
         # Everything built so far lives as long as the process: keep it out of the cyclic
