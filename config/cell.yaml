@@ -112,7 +112,7 @@ ff_control:
     move_timeout: 2.0                 # [s] per increment
     diagnostics_period: 1.0           # [s]
     executor: events                  # events (rclpy's EventsExecutor) | single_threaded; at start only
-    pin_cpu: last                     # every thread on one CPU: '' not pinned | last | a number
+    pin_cpu: ''                       # '' not pinned | last | '1' (a CPU, quoted): every thread on it
 
 state_publisher:
   ros__parameters:

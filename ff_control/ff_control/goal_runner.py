@@ -439,7 +439,8 @@ class GoalRunner(StreamingMoves, WaitingMoves):
         the runner's clock].
 
         A call's callbacks run when it is accepted and when it ends (:class:`MoveCall`, from
-        the executor's thread): each wakes this wait to look again.
+        the Move client's response thread, ``ff_control-move``): each wakes this wait to look
+        again.
         """
         changed = threading.Event()
         for call in pending:

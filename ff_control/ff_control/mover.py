@@ -76,7 +76,7 @@ class MoveCall:
             callback()
 
     def accepted(self) -> None:
-        """The bridge accepted the goal (its execute callback sends the packet now)."""
+        """The bridge accepted the goal (its goal callback sent the packet before answering)."""
         self.accepted_at = time.monotonic()
         with self._lock:
             callbacks = list(self._callbacks)

@@ -156,9 +156,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "with the middleware, no wait-set rebuild per wake-up); single_threaded: rclpy's "
        "Python SingleThreadedExecutor. Set at start only", choices=("events", "single_threaded"),
        read_only=True),
-    _p("pin_cpu", "str", "last", "the CPU every thread of ff_control runs on: '' not pinned, "
-       "'last' the highest-numbered CPU the process may use, or a CPU number (one core: "
-       "its threads' hand-overs wake no other core). Set at start only", read_only=True),
+    _p("pin_cpu", "str", "", "the CPU every thread of ff_control runs on: '' not pinned "
+       "(the default: at bringup's SCHED_FIFO, threads of one priority on one core never "
+       "share its time), 'last' the highest-numbered CPU the process may use, or a CPU "
+       "number as a string (one core: its threads' hand-overs wake no other core, less CPU "
+       "per sample). Set at start only", read_only=True),
 )
 
 SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}

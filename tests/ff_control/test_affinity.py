@@ -30,8 +30,10 @@ def test_invalid_settings_are_refused_with_the_value_and_what_is_expected(settin
         validate({"pin_cpu": setting})
 
 
-def test_the_default_pins_to_the_last_cpu():
-    assert defaults()["pin_cpu"] == "last"
+def test_the_default_pins_nothing():
+    # Pinned, ff_control's threads at SCHED_FIFO (bringup's default) share one core without
+    # time slices: opted into, never the default (session 10 review N1).
+    assert defaults()["pin_cpu"] == ""
 
 
 def test_resolve_names_the_cpu_or_none_and_refuses_one_the_process_may_not_use():

@@ -26,8 +26,8 @@ first packet after the increment (before the next one) close it. Parts of a cycl
   which sent -> the bridge's goal callback: DDS transport plus the wake-up and dispatch;
   the bridge checks and sends the move in its goal callback, so rclpy's accept path, the
   goal handle, goal response and status publish, comes after the packet);
-- bridge: accepted -> packet at the D71 (of which the target check: accepted -> queued;
-  accepted -> the packet's last byte into the socket, i.e. it left the PC; and socket ->
+- bridge: the check begins -> packet at the D71 (of which the target check: -> queued;
+  -> the packet's last byte into the socket, i.e. it left the PC; and socket ->
   read by the emulator, which is sim_cell's own wake-up: on a real cell the D71 is not on
   the PC, so the "into the socket" totals are the PC side alone, the others an upper bound).
 
@@ -85,11 +85,11 @@ PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample c
                                 "executor wake and dispatch)",
               "action_accept": "  of which goal callback -> the check begins (rclpy's "
                                "goal handle, response and status come after the send)",
-              "bridge": "bridge (Move accepted -> packet read by the emulator)",
-              "bridge_check": "  of which the target check (accepted -> packet queued)",
-              "bridge_socket": "  of which accepted -> packet into the socket (left the PC)",
+              "bridge": "bridge (the check begins -> packet read by the emulator)",
+              "bridge_check": "  of which the target check (-> packet queued)",
+              "bridge_socket": "  of which -> packet into the socket (left the PC)",
               "emulator_read": "  of which socket -> read by the emulator (sim_cell's wake)",
-              "bridge_d71": "bridge (Move accepted -> the packet's kernel arrival at the "
+              "bridge_d71": "bridge (the check begins -> the packet's kernel arrival at the "
                             "D71's socket)",
               "loopback": "  of which into the socket -> the kernel's arrival at the D71's "
                           "socket (loopback TCP)",
