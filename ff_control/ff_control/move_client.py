@@ -19,10 +19,8 @@ a response is handled ends the thread: every call still in flight ends with that
 goal thread stops waiting for them, and holds), and ``on_error(err)`` is called (ff_control
 makes its executor raise it: the process holds the robot and exits, issue 17.2).
 
-With ``FF_CONTROL_MOVE_TRACE`` set to a file path, one line per result response::
-
-    <goal id, hex> <result written by the server, DDS source stamp [ns, system clock]>
-        <result taken here [ns, system clock]> <the call completed [monotonic ns]>
+With ``FF_CONTROL_MOVE_TRACE`` set to a file path, one line per result response
+(:class:`ff_control.trace.MoveTrace`).
 """
 
 from __future__ import annotations
@@ -31,7 +29,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from action_msgs.msg import GoalStatus
@@ -40,11 +38,11 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import qos_profile_services_default
 from rclpy.type_support import check_is_valid_srv_type
 
+from ff_control import trace
 from ff_control.mover import MoveCall, MoveResult
 
 log = logging.getLogger(__name__)
 
-TRACE_ENV = "FF_CONTROL_MOVE_TRACE"
 POLL = 0.25         # [s] longest wait before the thread looks at the context again
 REJECTED = "the bridge rejected the move goal"
 EXPIRED = ("the bridge no longer knew the move goal (its result expired before it was "
@@ -99,7 +97,7 @@ class MoveClient:
         self._stopping = False
         self._closed = False
         self.error: BaseException | None = None     # what ended the thread, if anything
-        self._trace = _open_trace()
+        self._trace = trace.moves_from_env()
         self._thread = threading.Thread(target=self._run, name="ff_control-move", daemon=True)
         self._thread.start()
 
@@ -196,16 +194,23 @@ class MoveClient:
             if self._on_error is not None:
                 self._on_error(err)
 
-    def _take_goal_responses(self) -> None:
+    def _taken(self, client, response_type, pending: dict, what: str) -> Iterator[tuple]:
+        """Yield (header, response, (call, goal id)) for each response ``client`` has, its
+        request looked up in ``pending`` under the lock its sending took."""
         while True:
             with self._lock:
-                header, response = self._goal.take_response(self._goal_srv.Response)
+                header, response = client.take_response(response_type)
                 if header is None:
                     return
-                entry = self._goals.pop(header.request_id.sequence_number, None)
+                entry = pending.pop(header.request_id.sequence_number, None)
             if entry is None:
-                log.warning("a Move goal response matched no request (ignored)")
+                log.warning("a Move %s response matched no request (ignored)", what)
                 continue
+            yield header, response, entry
+
+    def _take_goal_responses(self) -> None:
+        for _header, response, entry in self._taken(self._goal, self._goal_srv.Response,
+                                                    self._goals, "goal"):
             call, goal_id = entry
             try:
                 if self._on_goal_response is not None:
@@ -224,25 +229,16 @@ class MoveClient:
                 raise
 
     def _take_result_responses(self) -> None:
-        while True:
-            with self._lock:
-                header, response = self._result.take_response(self._result_srv.Response)
-                if header is None:
-                    return
-                entry = self._results.pop(header.request_id.sequence_number, None)
-            taken_ns = time.time_ns()
-            if entry is None:
-                log.warning("a Move result response matched no request (ignored)")
-                continue
-            call, goal_id = entry
+        for header, response, (call, goal_id) in self._taken(
+                self._result, self._result_srv.Response, self._results, "result"):
+            taken_ns = time.time_ns() if self._trace is not None else 0
             if response.status == GoalStatus.STATUS_UNKNOWN:
                 call.done(error=EXPIRED)
             else:
                 r = response.result
                 call.done(MoveResult(bool(r.success), int(r.reply_code), r.message))
             if self._trace is not None:
-                self._trace.write(f"{bytes(goal_id.uuid).hex()} {header.source_timestamp} "
-                                  f"{taken_ns} {time.monotonic_ns()}\n")
+                self._trace.result(bytes(goal_id.uuid), header.source_timestamp, taken_ns)
 
     def _refusal(self) -> str | None:
         """Why no goal can be sent now (under the lock), or None."""
@@ -263,8 +259,3 @@ class MoveClient:
 
 def _ignore(_data: bytes) -> None:
     """The feedback subscription's callback: raw bytes, never converted."""
-
-
-def _open_trace():
-    path = os.environ.get(TRACE_ENV, "")
-    return open(path, "a", buffering=1, encoding="ascii") if path else None  # noqa: SIM115

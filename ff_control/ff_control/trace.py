@@ -118,6 +118,35 @@ def samples_from_env() -> SampleTrace | None:
     return SampleTrace(path) if path else None
 
 
+MOVE_ENV = "FF_CONTROL_MOVE_TRACE"
+
+
+class MoveTrace:
+    """Line-buffered trace of the Move result responses (one thread: the Move client's)::
+
+        <goal id, hex> <result written by the server, DDS source stamp [ns, system clock]>
+            <result taken here [ns, system clock]> <the call completed [monotonic ns]>
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._file = open(path, "a", buffering=1, encoding="ascii")  # noqa: SIM115
+
+    def result(self, goal_id: bytes, source_ns: int, taken_ns: int) -> None:
+        """Record a result written at ``source_ns`` and taken at ``taken_ns`` [ns, system
+        clock], its call completed now."""
+        self._file.write(f"{goal_id.hex()} {source_ns} {taken_ns} {time.monotonic_ns()}\n")
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def moves_from_env() -> MoveTrace | None:
+    """Return the trace named by ``FF_CONTROL_MOVE_TRACE``, or None when it is unset."""
+    path = os.environ.get(MOVE_ENV, "")
+    return MoveTrace(path) if path else None
+
+
 GC_ENV = "FF_CONTROL_GC_TRACE"
 
 

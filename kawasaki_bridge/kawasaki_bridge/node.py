@@ -184,8 +184,6 @@ class BridgeNode(Node):
         # The hold's answer waits up to SERVICE_REPLY_TIMEOUT for the D71's reply: on these
         # threads, never on the thread that takes the holds.
         self.hold_replies = GoalThreads("hold-reply")
-        # The hold answers waiting for their D71 reply: stop_io answers them at once.
-        self._hold_waits: set[threading.Event] = set()
         if apart:
             self._loop = EntityLoop(self.context)
             self._loop.waitables.append(self._move_server)
@@ -409,11 +407,16 @@ class BridgeNode(Node):
         self._goal_taken.request = (goal_request, sent)
         return GoalResponse.ACCEPT
 
+    def _take_slot(self) -> tuple | None:
+        """This thread's (goal request, what its goal callback sent), or None; emptied."""
+        taken = getattr(self._goal_taken, "request", None)
+        self._goal_taken.request = None
+        return taken
+
     def _taken_send(self, goal_request) -> _Sent | None:
         """What the goal callback of ``goal_request`` sent on this thread (the slot is
         emptied), or None when it did not run here."""
-        taken = getattr(self._goal_taken, "request", None)
-        self._goal_taken.request = None
+        taken = self._take_slot()
         if taken is None or taken[0] is not goal_request:
             return None
         return taken[1]
@@ -421,8 +424,7 @@ class BridgeNode(Node):
     def _after_goal_request(self) -> None:
         """rclpy is done with a goal request (the move server's hook, on the same thread): a
         move sent by its goal callback whose goal was never accepted is held now."""
-        taken = getattr(self._goal_taken, "request", None)
-        self._goal_taken.request = None
+        taken = self._take_slot()
         if taken is None or taken[1].entry is None:
             return      # accepted (the slot was emptied), rejected, or nothing was sent
         sent = taken[1]
@@ -492,16 +494,12 @@ class BridgeNode(Node):
         if every goal ended.
         """
         self._closing = True
-        with self._goals_lock:
-            waits = list(self._hold_waits)
-        for answer in waits:
-            answer.set()        # each hold still waiting for its reply is answered now
-        self.client.stop()
+        self.client.stop()      # fails every pending command: each hold's answer ends too
         with self._running_cv:
             ended = self._running_cv.wait_for(lambda: self._running == 0, timeout)
         # One budget for the goal and hold-reply threads, both told to end first (REVIEW
-        # H2): no hold's answer waits for its D71 reply past the stop (above), and a hold
-        # answer is never left without its share of the budget behind the goal threads'.
+        # H2): a hold answer is never left without its share of the budget behind the goal
+        # threads'.
         # (The client's stop failed every pending command: their jobs end at once.)
         deadline = time.monotonic() + 1.0
         self.goal_threads.shut()
@@ -739,23 +737,10 @@ class BridgeNode(Node):
             response.success = False
             response.message = f"not connected: {self.client.state().message}"
             return response
-        answered = threading.Event()
-        with self._goals_lock:
-            self._hold_waits.add(answered)
-            if self._closing:
-                answered.set()
-        handle.add_done_callback(lambda _h: answered.set())
-        try:
-            answered.wait(SERVICE_REPLY_TIMEOUT)
-        finally:
-            with self._goals_lock:
-                self._hold_waits.discard(answered)
+        handle.wait(SERVICE_REPLY_TIMEOUT)      # a stop fails it (stop_io: client.stop)
         response.success = handle.ok
         if handle.ok:
             response.message = "hold sent"
-        elif not handle.done and self._closing:
-            response.message = ("the bridge stopped before the controller's reply (the hold "
-                                "was sent)")
         else:
             response.message = handle.error or (f"no reply from the controller within "
                                                 f"{SERVICE_REPLY_TIMEOUT} s")

@@ -221,3 +221,28 @@ def test_a_result_the_server_no_longer_keeps_is_an_error(rclpy_context, ros_doma
         executor.shutdown()
         node.destroy_node()
         server_node.destroy_node()
+
+
+def test_the_move_trace_writes_one_line_per_result(server, rclpy_context, monkeypatch,
+                                                   tmp_path):
+    """With FF_CONTROL_MOVE_TRACE set, each result response is one line: the goal id (hex),
+    the server's write stamp, the take stamp [ns, system clock], the call's completion
+    [monotonic ns] (ff_control.trace.MoveTrace)."""
+    import rclpy
+
+    path = tmp_path / "moves.trace"
+    monkeypatch.setenv("FF_CONTROL_MOVE_TRACE", str(path))
+    node = rclpy.create_node("move_client_traced", context=rclpy_context)
+    client = MoveClient(node, Move, ACTION)
+    try:
+        assert client.wait_for_server(WAIT)
+        calls = [client.send(_goal(n)) for n in (1, 2, 3)]
+        for call in calls:
+            assert call.event.wait(WAIT) and call.error is None
+    finally:
+        assert client.close()
+        node.destroy_node()
+    rows = [line.split() for line in path.read_text().splitlines()]
+    assert len(rows) == 3 and all(len(row) == 4 for row in rows)
+    assert len({row[0] for row in rows}) == 3 and all(len(row[0]) == 32 for row in rows)
+    assert all(int(value) > 0 for row in rows for value in row[1:])
