@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ff_tools.bench.latency import (
+    PART_NAMES,
     PARTS,
     cycle_parts,
     read_columns,
@@ -296,3 +297,15 @@ def test_sim_cells_priority_is_read_back_on_a_row_of_its_own():
     result["priority_used"]["sim_cell"] = "normal (20 of 20 threads)"
     row = next(r for r in rows(result) if r.figure.startswith("sim_cell (the D71"))
     assert row.measured == 0
+
+
+def test_the_action_hop_ends_where_the_bridge_trace_stamps_the_check():
+    """The bridge trace's first column is when the goal callback began the check and send
+    (it sends before rclpy accepts the goal): the action hop's label ends there and the
+    bridge's parts begin there; none of them says "accepted"."""
+    assert "check and send began" in bridge_trace.__doc__
+    assert PART_NAMES["action"].endswith("-> the bridge's check begins)")
+    for name in ("bridge", "bridge_d71"):
+        assert PART_NAMES[name].startswith("bridge (the check begins ->")
+    for name in ("action", "bridge", "bridge_check", "bridge_socket", "bridge_d71"):
+        assert "accept" not in PART_NAMES[name]

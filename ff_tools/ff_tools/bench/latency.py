@@ -12,8 +12,9 @@ benchmark sets its environment variable):
   of each sample began (monotonic), with the sample's header stamp;
 - ff_control (``FF_CONTROL_TRACE``): per increment the header stamp of the newest sample it
   was computed from and the time it was handed to the action client (monotonic);
-- kawasaki_bridge (``KAWASAKI_BRIDGE_TRACE``, kawasaki_bridge/trace.py): when each Move
-  goal was accepted and when its packet was queued to the I/O thread (monotonic);
+- kawasaki_bridge (``KAWASAKI_BRIDGE_TRACE``, kawasaki_bridge/trace.py): when its goal
+  callback began each Move goal's check and send, and when its packet was queued to the I/O
+  thread (monotonic);
 - the D71 emulator's wire log: when the Com 3/8 packet arrived (monotonic).
 
 The header stamp ties a cycle's first three traces together; the first bridge goal and the

@@ -35,7 +35,7 @@ def cycle_parts(trace: list[tuple[int, int, int]], rx: list[float], offset_ns: i
         offset_ns: system clock minus monotonic clock [ns].
         samples: ff_control's sample trace rows (callback start monotonic ns, stamp ns, ...).
         netft: netft_node's rows (arrival ns, stamp ns, published ns; system clock).
-        bridge: the bridge's rows (goal acceptance monotonic ns, kind, packet queued ns[,
+        bridge: the bridge's rows (check began monotonic ns, kind, packet queued ns[,
             packet into the socket ns[, goal request at the goal callback ns]]; 0 when not
             known).
         stages: ff_control's stage stamps per increment (:func:`read_stages`).

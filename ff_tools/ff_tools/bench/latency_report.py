@@ -28,7 +28,7 @@ PART_NAMES = {"sensor_node": "sensor node (record arrival -> ff_control sample c
                                "ready)",
               "decision_gc": "  of which Python's collector (passes in callback -> send "
                              "returned)",
-              "action": "action hop (increment sent -> bridge accepts the Move)",
+              "action": "action hop (increment sent -> the bridge's check begins)",
               "send_call": "  of which send_goal_async itself (called -> returned, ff_control)",
               "action_request": "  of which sent -> the bridge's goal callback (DDS, "
                                 "executor wake and dispatch)",
