@@ -14,13 +14,11 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 
 import numpy as np
 import rclpy
-from action_msgs.msg import GoalInfo, GoalStatus, GoalStatusArray
+from action_msgs.msg import GoalInfo, GoalStatusArray
 from action_msgs.srv import CancelGoal
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -39,18 +37,26 @@ from ff_interfaces.action import ForceFeedback, Move
 from ff_interfaces.msg import ControllerStatus, JointMoments
 from ff_tools.processes import check_stop
 
+from .cell_state import CellState, rejection_reason, stamp_seconds, status_line
+from .goals import (
+    MODES,
+    MOMENT_KEYS,
+    REASONS,
+    SETPOINT_KEYS,
+    make_goal,
+    parse_setpoint,
+    torque_for_moments,
+)
+
+# The names of the modules split from this one, kept importable from here.
+__all__ = ["CANCEL_SERVICE", "FF_STATUS", "FORCE_FEEDBACK", "MODES", "MOMENT_KEYS",
+           "PUSH_MATCH_TIMEOUT", "REASONS", "REJECTED_KEY", "REJECTION_WAIT", "SETPOINT_KEYS",
+           "SIM_NODE", "CellClient", "CellClientError", "CellState", "make_goal",
+           "parse_setpoint", "rejection_reason", "stamp_seconds", "status_line",
+           "torque_for_moments"]
+
 FORCE_FEEDBACK = "/force_feedback"
 CANCEL_SERVICE = "/force_feedback/_action/cancel_goal"
-MODES = {"position": ForceFeedback.Goal.MODE_POSITION,
-         "orientation": ForceFeedback.Goal.MODE_ORIENTATION}
-REASONS = {getattr(ForceFeedback.Result, n): n[len("REASON_"):].lower()
-           for n in dir(ForceFeedback.Result) if n.startswith("REASON_")}
-SETPOINT_KEYS = {"fx": ("force", "x"), "fy": ("force", "y"), "fz": ("force", "z"),
-                 "tx": ("torque", "x"), "ty": ("torque", "y"), "tz": ("torque", "z"),
-                 "mx": ("torque", "x"), "my": ("torque", "y"), "mz": ("torque", "z")}
-#: Reduced-moment set points (orientation mode), turned into a base torque at the pose.
-MOMENT_KEYS = {"m3": 3, "m4": 4, "m5": 5, "m6": 6}
-
 
 #: ff_control's /diagnostics status of its goals and the key of the last rejection's reason
 #: (rclpy's goal response carries no reason: ff_control publishes it there, ff_control.node).
@@ -65,125 +71,6 @@ PUSH_MATCH_TIMEOUT = 10.0  # [s] push() waits this long for a subscriber; close(
 class CellClientError(RuntimeError):
     """A call to the cell that failed or timed out."""
 
-
-def parse_setpoint(text: str) -> dict[str, float]:
-    """Parse ``fx=1,fz=-10,tz=0.5`` into {key: value}.
-
-    Keys: fx fy fz [N], tx ty tz (or mx my mz) [N·m] in base_link, and m3 … m6 [N·m],
-    reduced moments for orientation mode (see :func:`torque_for_moments`).
-
-    Raises:
-        ValueError: unknown key, missing value, or a value that is not a finite number.
-    """
-    values: dict[str, float] = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        key, sep, raw = item.partition("=")
-        key = key.strip().lower()
-        if not sep or key not in SETPOINT_KEYS and key not in MOMENT_KEYS:
-            raise ValueError(f"set point item {item!r}: want KEY=VALUE with KEY in "
-                             f"{', '.join(sorted(SETPOINT_KEYS) + sorted(MOMENT_KEYS))}")
-        try:
-            value = float(raw)
-        except ValueError as err:
-            raise ValueError(f"set point {key}={raw!r} is not a number") from err
-        if not math.isfinite(value):
-            raise ValueError(f"set point {key}={raw!r} is not finite")
-        values[key] = value
-    return values
-
-
-def make_goal(mode: str, setpoint: dict[str, float] | None = None,
-              duration: float = 0.0) -> ForceFeedback.Goal:
-    """Build a ForceFeedback goal from a mode name, set point items and duration [s]."""
-    if mode not in MODES:
-        raise ValueError(f"mode {mode!r} not one of {', '.join(MODES)}")
-    if not (duration >= 0.0 and math.isfinite(duration)):
-        raise ValueError(f"duration {duration} s must be >= 0 (0: until cancelled)")
-    goal = ForceFeedback.Goal(mode=MODES[mode], duration=float(duration))
-    moments = [k for k in (setpoint or {}) if k in MOMENT_KEYS]
-    if moments and mode != "orientation":
-        raise ValueError(f"set points {', '.join(moments)} are reduced moments: orientation "
-                         "mode only")
-    if moments and any(k in setpoint for k in ("tx", "ty", "tz", "mx", "my", "mz")):
-        raise ValueError("give either a base torque (tx, ty, tz) or reduced moments (m3..m6)")
-    for key, value in (setpoint or {}).items():
-        if key in MOMENT_KEYS:
-            continue  # needs the pose: torque_for_moments()
-        part, axis = SETPOINT_KEYS[key]
-        setattr(getattr(goal.setpoint, part), axis, float(value))
-    return goal
-
-
-def torque_for_moments(joints, moments: dict[str, float]):
-    """Return the base torque whose reduced moments best match ``moments`` at ``joints``.
-
-    The loop drives the reduced moments to those of −setpoint.torque (seed's reduction,
-    joint 6 down to joint 3). A torque has three components and there are four moments, so
-    the requested ones are met in the least-squares sense and the others follow.
-
-    Args:
-        joints: JT1 … JT6 [rad].
-        moments: {"m4": value, ...} [N·m].
-
-    Returns:
-        (setpoint torque in base_link [N·m], the m1 … m6 it asks for at this pose).
-    """
-    import numpy as np
-
-    from ff_control.compensation import reduced_moments_seed
-    from ff_control.kinematics import Kinematics
-
-    kin = Kinematics()
-    kin.update(np.asarray(joints, dtype=float))
-    axes = np.array([kin.joint_axis(j) for j in range(1, 7)])
-    # The reduction is linear in the moment: its matrix column by column.
-    reduce = np.column_stack([reduced_moments_seed(e, axes) for e in np.eye(3)])
-    rows = [MOMENT_KEYS[k] - 1 for k in moments]
-    wanted = np.array(list(moments.values()), dtype=float)
-    moment, *_ = np.linalg.lstsq(reduce[rows], wanted, rcond=None)
-    return -moment, reduce @ moment
-
-
-def stamp_seconds(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def rejection_reason(reports: list[tuple[float, str]], rejected_at: float) -> str | None:
-    """The reason of a goal rejected at ``rejected_at`` [s, system clock] from ff_control's
-    /diagnostics ``reports`` of (stamp [s], "last goal rejected"), or None (none yet).
-
-    Only a report stamped at or after the rejection reached the client counts: ff_control
-    sets the reason before it answers, and stamps a report before it reads the reason, so
-    that report carries this rejection's reason (or a later one's, should another client
-    be rejected in between); an earlier report may still hold an older rejection.
-    """
-    later = [(stamp, why) for stamp, why in reports if stamp >= rejected_at and why]
-    return min(later)[1] if later else None
-
-
-@dataclass
-class CellState:
-    """What the cell last said about itself (None: nothing heard yet)."""
-
-    controller: ControllerStatus | None = None
-    joints: JointState | None = None
-    flange: PoseStamped | None = None
-    wrench_base: WrenchStamped | None = None
-    wrench_compensated: WrenchStamped | None = None
-    moments: JointMoments | None = None
-    goals: list[GoalStatus] = field(default_factory=list)
-    sensor_times: deque = field(default_factory=lambda: deque(maxlen=20000))
-
-    def sensor_rate(self, window: float = 1.0) -> float:
-        """Return the /netft/wrench message rate over the last ``window`` seconds [Hz]."""
-        now = time.monotonic()
-        count = sum(1 for t in self.sensor_times if now - t <= window)
-        return count / window
-
-    def active_goals(self) -> list[GoalStatus]:
-        return [g for g in self.goals
-                if g.status in (GoalStatus.STATUS_ACCEPTED, GoalStatus.STATUS_EXECUTING,
-                                GoalStatus.STATUS_CANCELING)]
 
 
 class CellClient:
@@ -526,34 +413,3 @@ def _param_value(value):
             return [float(v) for v in value]
         return list(value)
     return value
-
-
-def status_line(state: CellState, recording: str = "") -> str:
-    """Return the one-line summary bringup shows: controller, sensor rate, force, goal."""
-    ctrl = state.controller
-    if ctrl is None:
-        controller = "controller ?"
-    elif ctrl.connected:
-        flags = "".join(f for f, on in (("M", ctrl.moving), ("E", ctrl.error_latched)) if on)
-        controller = "controller connected" + (f" [{flags}]" if flags else "")
-    else:
-        controller = f"controller LOST ({ctrl.message})"
-    rate = f"sensor {state.sensor_rate():.0f} Hz"
-    w = state.wrench_base
-    if w is None:
-        force = "F* ?"
-    else:
-        f = w.wrench.force
-        force = f"F* ({f.x:+6.1f} {f.y:+6.1f} {f.z:+6.1f}) N"
-    active = state.active_goals()
-    if active:
-        names = {GoalStatus.STATUS_ACCEPTED: "accepted", GoalStatus.STATUS_EXECUTING: "running",
-                 GoalStatus.STATUS_CANCELING: "cancelling"}
-        goal = "goal " + ", ".join(
-            f"{bytes(g.goal_info.goal_id.uuid).hex()[:8]} {names[g.status]}" for g in active)
-    else:
-        goal = "no goal"
-    parts = [controller, rate, force, goal]
-    if recording:
-        parts.append(f"rec {recording}")
-    return " | ".join(parts)
