@@ -22,7 +22,8 @@ Completion: a command is done when its reply (Com 22) says OK and, for a motion 
 when a state packet's completed ID then reaches the command's ID (wrap-aware,
 :func:`~kawasaki_bridge.protocol.id_reached`) and differs from the one the connection
 started with. A motion command replied OK whose state then shows the error bit (8) for
-:data:`ERROR_STATES` joint states in a row failed on the way: it ends with reply code 3.
+:data:`~kawasaki_bridge.commands.ERROR_STATES` joint states in a row failed on the way: it
+ends with reply code 3.
 Nothing queued before a loss is sent after the reconnection.
 """
 
@@ -34,99 +35,27 @@ import logging
 import random
 import select
 import socket
-import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from kawasaki_bridge import protocol as p
+from kawasaki_bridge.commands import (
+    ERROR_STATES,
+    CommandHandle,
+    ControllerState,
+    motion_progress,
+    raise_if_failed,
+)
 from kawasaki_bridge.errors import ConnectionLostError
+from kawasaki_bridge.link import abort, stall
 from kawasaki_bridge.listeners import EventDispatcher
 
 log = logging.getLogger(__name__)
 
-# Joint states in a row with the error bit after a motion command's OK reply that fail it
-# (one could be a state built before the controller took the command and cleared the bit).
-ERROR_STATES = 3
-
-
-@dataclass(frozen=True)
-class ControllerState:
-    """Latest state of the controller as the client sees it.
-
-    Attributes:
-        connected: state packets arrive (none for ``timeout``: False).
-        joints: JT1..JT6 [rad] of the last joint state, or None.
-        pose: X, Y, Z [m], O, A, T [rad] of the last pose state, or None.
-        status_bits: status bits of the last state packet.
-        last_completed_id: completed-command ID of the last state packet.
-        stamp: monotonic time [s] of the last state packet (0: none).
-        connections: connections made since start.
-        message: "connected", "controller lost: …", "connecting to …".
-    """
-
-    connected: bool = False
-    joints: tuple[float, ...] | None = None
-    pose: tuple[float, ...] | None = None
-    status_bits: int = 0
-    last_completed_id: int = 0
-    stamp: float = 0.0
-    connections: int = 0
-    message: str = "not started"
-
-
-class CommandHandle:
-    """A command on its way: wait for it with :meth:`wait` (an Event, no polling)."""
-
-    def __init__(self, packet: p.Packet) -> None:
-        self.packet = packet
-        self.id = packet.id
-        self.motion = packet.COM in p.MOTION_COMS
-        self.created = time.monotonic()
-        self.reply_code: int | None = None
-        self.replied_at: float | None = None
-        self.written_ns = 0  # [ns] monotonic: its last byte went into the socket (0: not yet)
-        self.completed_at: float | None = None
-        self.error: str | None = None
-        self.error_states = 0  # joint states in a row with the error bit since the OK reply
-        self._done = threading.Event()
-        self._cb_lock = threading.Lock()
-        self._callbacks: list[Callable[[CommandHandle], None]] = []
-
-    @property
-    def done(self) -> bool:
-        """True once the command completed or failed."""
-        return self._done.is_set()
-
-    @property
-    def ok(self) -> bool:
-        """True if the command completed."""
-        return self._done.is_set() and self.error is None
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Block until done or ``timeout`` [s]; return :attr:`done`."""
-        return self._done.wait(timeout)
-
-    def add_done_callback(self, callback: Callable[[CommandHandle], None]) -> None:
-        """Call ``callback(handle)`` once done (at once if already done; any thread)."""
-        with self._cb_lock:
-            if not self._done.is_set():
-                self._callbacks.append(callback)
-                return
-        callback(self)
-
-    def _finish(self, error: str | None = None) -> None:
-        with self._cb_lock:
-            if self._done.is_set():
-                return
-            self.error = error
-            self.completed_at = time.monotonic()
-            self._done.set()
-            callbacks, self._callbacks = self._callbacks, []
-        for cb in callbacks:
-            cb(self)
-
+# The names of the modules split from this one, kept importable from here.
+__all__ = ["ERROR_STATES", "CommandHandle", "ControllerState", "D71Client", "abort",
+           "raise_if_failed", "wait_connected"]
 
 class D71Client:
     """The PC side of the D71 link.
@@ -232,7 +161,7 @@ class D71Client:
                 raise ConnectionLostError("controller not connected (client stopped)")
             if not self._state.connected or self._sock is None:
                 raise ConnectionLostError(f"controller not connected ({self._state.message})")
-            direct = not self._out and not _stall(self._last_sent, self.watchdog)
+            direct = not self._out and not stall(self._last_sent, self.watchdog)
             handle = self._queue(packet)  # may raise EncodeError: nothing was queued
             if direct:
                 # Nothing ahead of it: write now. A refusal (the socket full, or failing)
@@ -368,7 +297,7 @@ class D71Client:
                 # woken later than it asked (this process stopped or starved).
                 held_up = max(held_up, before - returned, after - before - wait)
                 returned = after
-                stalled = _stall(self._last_sent, self.watchdog, held_up, len(self._out))
+                stalled = stall(self._last_sent, self.watchdog, held_up, len(self._out))
                 if stalled:
                     # Woken after longer than the controller's watchdog without sending
                     # (SIGSTOP, starvation): it has held and ended the connection. What
@@ -439,7 +368,8 @@ class D71Client:
             # fresh for whoever reads the result.
             finished, failed = [], []
             if isinstance(packet, p.JointState):
-                finished, failed = self._motion_progress(packet)
+                finished, failed = motion_progress(self._pending.values(), packet,
+                                                   self._base_completed)
             for h in finished + failed:
                 del self._pending[h.id]
         for h in finished:
@@ -455,23 +385,6 @@ class D71Client:
         if isinstance(packet, p.JointState):
             self._events.post_state(state)
         return True
-
-    def _motion_progress(self, state: p.JointState
-                         ) -> tuple[list[CommandHandle], list[CommandHandle]]:
-        """Return (completed, failed) motion commands after a joint state (lock held)."""
-        finished, failed = [], []
-        error = bool(state.status & p.Status.ERROR_LATCHED)
-        for h in self._pending.values():
-            if not h.motion or h.reply_code != p.Reply.OK:
-                continue
-            if p.id_reached(state.id, h.id) and state.id != self._base_completed:
-                finished.append(h)
-                continue
-            h.error_states = h.error_states + 1 if error else 0
-            if h.error_states >= ERROR_STATES:
-                h.reply_code = p.Reply.MOTION_ERROR
-                failed.append(h)
-        return finished, failed
 
     def _on_reply(self, reply: p.CommandReply) -> None:
         with self._lock:
@@ -517,34 +430,6 @@ def _log_greeting_failure(handle: CommandHandle) -> None:
                     int(handle.packet.COM), handle.error)
 
 
-def abort(sock: socket.socket) -> None:
-    """Close ``sock`` abortively: SO_LINGER on with 0 s, so the kernel sends a reset and
-    discards whatever is still queued (an orderly close would deliver it later)."""
-    with contextlib.suppress(OSError):
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-    with contextlib.suppress(OSError):
-        sock.close()
-
-
-def _stall(last_sent: float, watchdog: float, held_up: float = 0.0, unsent: int = 0) -> str:
-    """Return why the link is lost if nothing was sent for longer than ``watchdog``, or "".
-
-    Args:
-        last_sent: monotonic time [s] bytes last went into the socket.
-        watchdog: [s] the controller's watchdog.
-        held_up: [s] longest the I/O loop was kept from its next pass since ``last_sent``.
-        unsent: bytes waiting to go out.
-    """
-    silent = time.monotonic() - last_sent
-    if silent <= watchdog:
-        return ""
-    if held_up > watchdog / 2.0:
-        cause = f"this process stalled: its I/O loop was held up for {held_up:.3f} s"
-    else:
-        cause = f"the link blocked: {unsent} bytes could not be sent"
-    return (f"nothing sent for {silent:.3f} s ({cause}), beyond the controller's "
-            f"{watchdog:.3f} s watchdog: it has held and ended the connection")
-
 
 def _replace(state: ControllerState, **changes) -> ControllerState:
     values = dict(state.__dict__)
@@ -571,19 +456,3 @@ def wait_connected(client: D71Client, timeout: float) -> bool:
         return True
     ready.wait(timeout)
     return client.connected
-
-
-def raise_if_failed(handle: CommandHandle) -> None:
-    """Raise for a handle that ended with an error.
-
-    Raises:
-        CommandError: the controller answered with a non-zero reply code.
-        ConnectionLostError: the link was lost before completion.
-    """
-    from kawasaki_bridge.errors import CommandError
-
-    if handle.error is None:
-        return
-    if handle.reply_code not in (None, p.Reply.OK):
-        raise CommandError(handle.error, handle.reply_code)
-    raise ConnectionLostError(handle.error)
