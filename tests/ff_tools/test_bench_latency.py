@@ -309,3 +309,23 @@ def test_the_action_hop_ends_where_the_bridge_trace_stamps_the_check():
         assert PART_NAMES[name].startswith("bridge (the check begins ->")
     for name in ("action", "bridge", "bridge_check", "bridge_socket", "bridge_d71"):
         assert "accept" not in PART_NAMES[name]
+
+
+def test_the_motion_packets_times_and_keys_come_from_the_same_rx_lines(tmp_path):
+    """Only RX lines of Com 3 and 8 count (heartbeats, holds, TX and KA lines, torn lines do
+    not); times and (ID, Com) keys pair one to one, in the log's order."""
+    from ff_tools.bench.latency import read_motion_keys, read_motion_rx
+
+    rest = "000000 000000 000000 000000 000000 000000 000000"
+    log = tmp_path / "wire.log"
+    log.write_text("\n".join([
+        f"1.000000 RX 000000 000000 {rest}",                  # heartbeat
+        f"1.100000 RX 000007 000003 {rest}",
+        "1.100000 KA 1.099990 000007 000003 0",
+        f"1.200000 TX 000007 000022 {rest}",                  # the reply, sent
+        f"1.300000 RX 000008 000009 {rest}",                  # hold
+        f"1.400000 RX 000009 000008 {rest}",
+        "1.500000 RX",                                        # torn
+        f"1.600000 RX 099999 000003 {rest}"]) + "\n")
+    assert read_motion_rx(log) == [1.1, 1.4, 1.6]
+    assert read_motion_keys(log) == [(7, 3), (9, 8), (99999, 3)]

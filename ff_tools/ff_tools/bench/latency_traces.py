@@ -58,28 +58,27 @@ def gc_pause_ns(passes: list[tuple[int, ...]], start_ns: int, end_ns: int) -> in
     return total
 
 
-def read_motion_rx(wire_log: Path) -> list[float]:
-    """Monotonic times [s] at which the simulated D71 received a relative move."""
-    times = []
+def motion_rx_lines(wire_log: Path) -> list[tuple[float, int, int]]:
+    """(monotonic time [s], ID, Com) of each relative move the simulated D71 received, in
+    the order of its wire log's RX lines."""
+    out = []
     for line in wire_log.read_text().splitlines():
         parts = line.split(maxsplit=2)
         if len(parts) == 3 and parts[1] == "RX":
             fields = parts[2].split()
             if len(fields) >= 2 and int(fields[1]) in MOTION_COMS:
-                times.append(float(parts[0]))
-    return times
+                out.append((float(parts[0]), int(fields[0]), int(fields[1])))
+    return out
+
+
+def read_motion_rx(wire_log: Path) -> list[float]:
+    """Monotonic times [s] at which the simulated D71 received a relative move."""
+    return [t for t, _, _ in motion_rx_lines(wire_log)]
 
 
 def read_motion_keys(wire_log: Path) -> list[tuple[int, int]]:
     """(ID, Com) of each relative move of :func:`read_motion_rx` (same order)."""
-    keys = []
-    for line in wire_log.read_text().splitlines():
-        parts = line.split(maxsplit=2)
-        if len(parts) == 3 and parts[1] == "RX":
-            fields = parts[2].split()
-            if len(fields) >= 2 and int(fields[1]) in MOTION_COMS:
-                keys.append((int(fields[0]), int(fields[1])))
-    return keys
+    return [(cmd_id, com) for _, cmd_id, com in motion_rx_lines(wire_log)]
 
 
 def capture_agreement(captured: list[float], socket: list[float]) -> dict[str, int]:
