@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -237,7 +238,9 @@ def test_a_deferred_stop_raises_at_the_supervisors_wait_not_in_the_handler(tmp_p
 
 
 def test_a_deferred_stop_ends_a_wait_for_a_child_that_is_not_ready(tmp_path):
-    never = ChildSpec("never", [sys.executable, "-c", "import time\ntime.sleep(60)"], "ready")
+    # coreutils' sleep, not a Python child: under load a Python interpreter may still be
+    # starting when the stop's SIGINT comes, and then exits 1 from its KeyboardInterrupt.
+    never = ChildSpec("never", [shutil.which("sleep") or "/bin/sleep", "60"], "ready")
     supervisor = Supervisor([never], tmp_path)
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
     try:
