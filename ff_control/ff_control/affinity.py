@@ -15,7 +15,6 @@ a number names the CPU. A CPU the process may not run on is refused with the CPU
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 
@@ -62,7 +61,8 @@ def pin(setting: str) -> int | None:
         The CPU, or None when not pinned (nothing changed).
 
     Raises:
-        ParameterError: an invalid setting, or a CPU this process may not run on.
+        ParameterError: an invalid setting, a CPU this process may not run on, or a thread
+            the system refused to pin there (``sched_setaffinity``'s OSError, chained).
     """
     cpu = resolve(setting, os.sched_getaffinity(0))
     if cpu is None:
@@ -73,8 +73,16 @@ def pin(setting: str) -> int | None:
         if not tids:
             break
         for tid in tids:
-            with contextlib.suppress(ProcessLookupError):     # it ended meanwhile
+            try:
                 os.sched_setaffinity(tid, {cpu})
+            except ProcessLookupError:
+                pass        # it ended meanwhile
+            except OSError as err:
+                # The CPU went away under us (a cpuset changed since the check, EINVAL) or
+                # the thread may not be moved (EPERM): a refusal to start, not a crash.
+                raise ParameterError(
+                    f"pin_cpu = {setting!r}: thread {tid} could not be pinned to CPU {cpu}: "
+                    f"{err}") from err
             done.add(tid)
     log.info("pinned %d threads to CPU %d", len(done), cpu)
     return cpu

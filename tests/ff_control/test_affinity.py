@@ -92,3 +92,41 @@ def test_not_pinned_leaves_every_thread_where_it_was():
     report = _run_child("")
     assert report["cpu"] is None
     assert all(cpus == allowed for cpus in report["threads"].values()), report
+
+
+def test_a_cpu_the_system_refuses_is_a_parameter_error_naming_it(monkeypatch):
+    # The CPU passed resolve() but sched_setaffinity refuses it (a cpuset changed since,
+    # EINVAL): ff_control must refuse to start (ParameterError: exit 2), not crash (exit 3).
+    import errno
+
+    calls = []
+
+    def refuse(tid, cpus):
+        calls.append((tid, cpus))
+        raise OSError(errno.EINVAL, "Invalid argument")
+
+    monkeypatch.setattr(affinity.os, "sched_setaffinity", refuse)
+    cpu = max(os.sched_getaffinity(0))
+    with pytest.raises(ParameterError, match=rf"pin_cpu = 'last': thread \d+ could not be "
+                                             rf"pinned to CPU {cpu}: .*Invalid argument") as err:
+        affinity.pin("last")
+    assert isinstance(err.value.__cause__, OSError) and len(calls) == 1
+
+
+MAIN_REFUSED = textwrap.dedent("""
+    import errno, os, sys
+    def refuse(tid, cpus):
+        raise OSError(errno.EINVAL, "Invalid argument")
+    os.sched_setaffinity = refuse
+    from ff_control.node import main
+    sys.exit(main(["--ros-args", "-p", "pin_cpu:=last"]))
+""")
+
+
+def test_ff_control_refuses_to_start_when_its_cpu_cannot_be_pinned(ros_domain_id):
+    proc = subprocess.run([sys.executable, "-c", MAIN_REFUSED], capture_output=True,
+                          text=True, timeout=120)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2, out
+    assert "ff_control: refusing to start: pin_cpu = 'last': thread" in out, out
+    assert "crashed" not in out, out
