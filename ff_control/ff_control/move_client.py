@@ -17,7 +17,9 @@ registration are one step under the lock its response's lookup takes, so a respo
 finds its request half-registered (the race of rclpy issue #1123). An exception raised while
 a response is handled ends the thread: every call still in flight ends with that error (the
 goal thread stops waiting for them, and holds), and ``on_error(err)`` is called (ff_control
-makes its executor raise it: the process holds the robot and exits, issue 17.2).
+makes its executor raise it: the process holds the robot and exits, issue 17.2). However the
+thread ends (that error, :meth:`MoveClient.close`, the context's shutdown), the calls still in
+flight end with the reason as their error, and every later send is refused with it.
 
 With ``FF_CONTROL_MOVE_TRACE`` set to a file path, one line per result response
 (:class:`ff_control.trace.MoveTrace`).
@@ -45,6 +47,9 @@ log = logging.getLogger(__name__)
 
 POLL = 0.25         # [s] longest wait before the thread looks at the context again
 REJECTED = "the bridge rejected the move goal"
+CLOSED = "ff_control's Move client closed"
+CONTEXT_DOWN = ("ff_control's context shut down: the Move response thread ended (the call's "
+                "response can no longer be taken)")
 EXPIRED = ("the bridge no longer knew the move goal (its result expired before it was "
            "asked for)")
 
@@ -96,6 +101,7 @@ class MoveClient:
         self._wake = GuardCondition(None, None, context=self.context)
         self._stopping = False
         self._closed = False
+        self._ended: str | None = None      # why the thread ended (no more sends), if it has
         self.error: BaseException | None = None     # what ended the thread, if anything
         self._trace = trace.moves_from_env()
         self._thread = threading.Thread(target=self._run, name="ff_control-move", daemon=True)
@@ -157,7 +163,7 @@ class MoveClient:
         ended = not self._thread.is_alive()
         if ended:
             self._closed = True
-            self._fail_pending("ff_control's Move client closed")
+            self._end(CLOSED)
             self._goal.destroy_when_not_in_use()
             self._result.destroy_when_not_in_use()
             self._wake.destroy()
@@ -169,30 +175,44 @@ class MoveClient:
 
     def _run(self) -> None:
         try:
-            with self._goal, self._result, self._wake.handle, self.context.handle:
-                wait_set = _rclpy.WaitSet(0, 1, 0, 2, 0, 0, self.context.handle)
-                while not self._stopping and self.context.ok():
-                    wait_set.clear_entities()
-                    wait_set.add_guard_condition(self._wake.handle)
-                    wait_set.add_client(self._goal)
-                    wait_set.add_client(self._result)
-                    wait_set.wait(int(POLL * 1e9))
-                    if self._stopping:
-                        break
-                    ready = wait_set.get_ready_entities("client")
-                    if self._goal.pointer in ready:
-                        self._take_goal_responses()
-                    if self._result.pointer in ready:
-                        self._take_result_responses()
+            self._serve()
         except BaseException as err:  # noqa: BLE001 - every call in flight learns it
-            if self._stopping or not self.context.ok():
-                return      # the context went down under the wait
-            with self._lock:
-                self.error = err
-            log.error("ff_control's Move response thread ended: %r", err)
-            self._fail_pending(f"ff_control's Move response thread died: {err!r}")
-            if self._on_error is not None:
-                self._on_error(err)
+            if not self._stopping and self.context.ok():
+                with self._lock:
+                    self.error = err
+                log.error("ff_control's Move response thread ended: %r", err)
+                self._end(f"ff_control's Move response thread died: {err!r}")
+                if self._on_error is not None:
+                    self._on_error(err)
+                return
+            # else: the context went down under the wait, or close() came: as below
+        # However the loop ends, no call stays pending on a thread that no longer takes
+        # responses, and none is sent after (review L5: the context's shutdown left them
+        # waiting until close()).
+        if self._stopping:
+            self._end(CLOSED)
+            return
+        failed = self._end(CONTEXT_DOWN)
+        if failed:
+            log.warning("ff_control's Move response thread ended with its context: %d calls "
+                        "in flight failed", failed)
+
+    def _serve(self) -> None:
+        with self._goal, self._result, self._wake.handle, self.context.handle:
+            wait_set = _rclpy.WaitSet(0, 1, 0, 2, 0, 0, self.context.handle)
+            while not self._stopping and self.context.ok():
+                wait_set.clear_entities()
+                wait_set.add_guard_condition(self._wake.handle)
+                wait_set.add_client(self._goal)
+                wait_set.add_client(self._result)
+                wait_set.wait(int(POLL * 1e9))
+                if self._stopping:
+                    return
+                ready = wait_set.get_ready_entities("client")
+                if self._goal.pointer in ready:
+                    self._take_goal_responses()
+                if self._result.pointer in ready:
+                    self._take_result_responses()
 
     def _taken(self, client, response_type, pending: dict, what: str) -> Iterator[tuple]:
         """Yield (header, response, (call, goal id)) for each response ``client`` has, its
@@ -245,16 +265,21 @@ class MoveClient:
         if self.error is not None:
             return f"ff_control's Move response thread died: {self.error!r}"
         if self._stopping:
-            return "ff_control's Move client closed"
-        return None
+            return CLOSED
+        return self._ended
 
-    def _fail_pending(self, why: str) -> None:
+    def _end(self, why: str) -> int:
+        """No more sends (each is refused with ``why``); every call in flight ends with
+        ``why`` as its error. Returns how many did."""
         with self._lock:
+            if self._ended is None:
+                self._ended = why
             entries = list(self._goals.values()) + list(self._results.values())
             self._goals.clear()
             self._results.clear()
         for call, _goal_id in entries:
             call.done(error=why)
+        return len(entries)
 
 
 def _ignore(_data: bytes) -> None:

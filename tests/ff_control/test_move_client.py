@@ -2,8 +2,9 @@
 ActionServer (and raw services where the server's answer must be one a stock server rarely
 gives): the responses are taken on the client's own thread, so they complete the goal
 thread's calls while the node's executor is blocked; a raise in the response handling ends
-that thread with on_error and ends every call in flight with the error; close() ends the
-calls still in flight; a result the server no longer keeps is an error."""
+that thread with on_error and ends every call in flight with the error; close(), and the
+context's shutdown, end the calls still in flight; a result the server no longer keeps is an
+error."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from action_msgs.msg import GoalStatus
 from rclpy.action import ActionServer
 
 from ff_control.bridge_mover import BridgeMover
-from ff_control.move_client import EXPIRED, MoveClient
+from ff_control.move_client import CONTEXT_DOWN, EXPIRED, MoveClient
 from ff_control.node import make_executor
 from ff_interfaces.action import Move
 from support import spinning
@@ -107,10 +108,45 @@ def test_move_results_reach_the_goal_thread_while_the_nodes_executor_is_blocked(
         client_node.destroy_node()
 
 
+def _never_executed_server(rclpy_context, name: str):
+    """A stock ActionServer on ACTION whose goals are accepted and never executed: their
+    results stay asked for (calls in flight) until the test ends."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node(name, context=rclpy_context)
+    accepted: list = []
+    ActionServer(node, Move, ACTION, _execute, handle_accepted_callback=accepted.append)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    return node, executor, accepted
+
+
+def _wait_accepted(calls) -> None:
+    _wait_ready(lambda: all(c.accepted_at for c in calls))
+    assert not any(c.event.is_set() for c in calls)
+
+
+def _until_one_is_accepted(client) -> list:
+    calls = []
+    deadline = time.monotonic() + WAIT
+    while not any(c.accepted_at for c in calls) and time.monotonic() < deadline:
+        calls.append(client.send(_goal(99)))
+        end = time.monotonic() + 0.5
+        while not calls[-1].accepted_at and time.monotonic() < end:
+            time.sleep(0.01)
+    assert any(c.accepted_at for c in calls)
+    return calls
+
+
 def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flight(
-        server, rclpy_context):
+        rclpy_context, ros_domain_id):
+    # Two calls in flight (accepted, their results not yet come: the server never runs
+    # them) when the third goal's response raises: all three end with the error (review L6).
     import rclpy
 
+    server_node, executor, _accepted = _never_executed_server(rclpy_context,
+                                                              "move_client_holding")
     node = rclpy.create_node("move_client_raising", context=rclpy_context)
     responses = []
     errors: list[BaseException] = []
@@ -123,26 +159,70 @@ def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flig
     client = MoveClient(node, Move, ACTION, on_goal_response=on_goal_response,
                         on_error=errors.append)
     try:
-        assert client.wait_for_server(WAIT)
-        first = [client.send(_goal(i)) for i in range(2)]
-        for call in first:
-            assert call.event.wait(WAIT)
-            assert call.error is None and call.result.success
-        third = client.send(_goal(2))
-        assert third.event.wait(WAIT)
-        assert "ValueError('injected in the third goal response')" in third.error
-        deadline = time.monotonic() + WAIT
-        while not errors and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(errors) == 1 and isinstance(errors[0], ValueError)
-        assert client.error is errors[0]
-        later = client.send(_goal(3))       # nothing is sent once the thread has died
-        assert later.event.is_set()
-        assert "Move response thread died: ValueError" in later.error
-        assert client.in_flight() == 0
+        with spinning(executor) as server_errors:
+            assert client.wait_for_server(WAIT)
+            first = [client.send(_goal(i)) for i in range(2)]
+            _wait_accepted(first)
+            assert client.in_flight() == 2
+            third = client.send(_goal(2))
+            for call in [*first, third]:
+                assert call.event.wait(WAIT), "a call in flight outlived its response thread"
+                assert "Move response thread died: ValueError('injected in the third goal " \
+                       "response')" in call.error, call.error
+                assert call.result is None
+            deadline = time.monotonic() + WAIT
+            while not errors and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert len(errors) == 1 and isinstance(errors[0], ValueError)
+            assert client.error is errors[0]
+            later = client.send(_goal(3))       # nothing is sent once the thread has died
+            assert later.event.is_set()
+            assert "Move response thread died: ValueError" in later.error
+            assert client.in_flight() == 0
+            assert not server_errors, server_errors
     finally:
         assert client.close()
+        executor.shutdown()
         node.destroy_node()
+        server_node.destroy_node()
+
+
+def test_the_contexts_shutdown_ends_the_calls_in_flight_and_later_sends(rclpy_context,
+                                                                       ros_domain_id):
+    # review L5: ff_control's context going down (not through close()) ended the response
+    # thread silently; the calls in flight then waited until close(), and a send after it
+    # was still registered to wait for a response no thread takes.
+    import rclpy
+    from rclpy.context import Context
+
+    server_node, executor, _accepted = _never_executed_server(rclpy_context,
+                                                              "move_client_outliving")
+    own = Context()
+    rclpy.init(context=own)
+    node = rclpy.create_node("move_client_context_down", context=own)
+    client = MoveClient(node, Move, ACTION)
+    try:
+        with spinning(executor):
+            assert client.wait_for_server(WAIT)
+            # A context of its own is a DDS participant of its own: the server may answer
+            # before it has matched this client's response reader (the response is lost).
+            # Goals until one is answered; then the two.
+            calls = _until_one_is_accepted(client)
+            calls += [client.send(_goal(i)) for i in range(2)]
+            _wait_accepted(calls[-2:])
+            own.try_shutdown()
+            for call in calls:
+                assert call.event.wait(WAIT), "a call in flight outlived its context"
+                assert call.error == CONTEXT_DOWN and call.result is None
+            later = client.send(_goal(3))
+            assert later.event.is_set() and later.error == CONTEXT_DOWN
+            assert client.in_flight() == 0
+    finally:
+        own.try_shutdown()
+        assert client.close()
+        executor.shutdown()
+        node.destroy_node()
+        server_node.destroy_node()
 
 
 def test_close_ends_the_calls_in_flight_with_an_error(rclpy_context, ros_domain_id):
