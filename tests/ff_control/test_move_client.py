@@ -326,3 +326,90 @@ def test_the_move_trace_writes_one_line_per_result(server, rclpy_context, monkey
     assert len(rows) == 3 and all(len(row) == 4 for row in rows)
     assert len({row[0] for row in rows}) == 3 and all(len(row[0]) == 32 for row in rows)
     assert all(int(value) > 0 for row in rows for value in row[1:])
+
+
+GOALS = 1000
+SLOW_EVERY = 5      # every 5th goal request pauses between its send and its registration
+
+
+class _SlowRegistration(dict):
+    """MoveClient's registry of goal requests, pausing before every SLOW_EVERY-th entry,
+    i.e. after that request went out: were sending and registering not one step under the
+    lock the response thread's lookup takes, that response would be taken first and dropped
+    ("a Move goal response matched no request", rclpy#1123's race)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.registered = 0
+
+    def __setitem__(self, sequence, entry) -> None:
+        self.registered += 1
+        if self.registered % SLOW_EVERY == 0:
+            time.sleep(0.005)
+        super().__setitem__(sequence, entry)
+
+
+def _warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.name == "ff_control.move_client"][:5]
+
+
+@pytest.mark.parametrize("client_executor", ["single_threaded", "events"])
+def test_goals_sent_from_another_thread_all_end_once_with_their_own_result(
+        rclpy_context, ros_domain_id, client_executor, monkeypatch, caplog):
+    """review N2: MoveClient under stress (as tests/ff_control/test_action_client.py does for
+    LockedActionClient): GOALS goals sent from the test's thread (ff_control's goal thread),
+    at most 4 in flight, the client's node spun by each executor ff_control can use (which
+    must never take these responses); every call ends exactly once, with its own result."""
+    import logging
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ff_control import mover
+
+    ended: dict[int, int] = {}      # id(call) -> times done() was called
+    real_done = mover.MoveCall.done
+
+    def counted(call, *args, **kwargs) -> None:
+        ended[id(call)] = ended.get(id(call), 0) + 1
+        real_done(call, *args, **kwargs)
+
+    monkeypatch.setattr(mover.MoveCall, "done", counted)
+    caplog.set_level(logging.WARNING, logger="ff_control.move_client")
+    server_node = rclpy.create_node("move_client_stress_server", context=rclpy_context)
+    client_node = rclpy.create_node("move_client_stress_client", context=rclpy_context)
+    ActionServer(server_node, Move, ACTION, _execute, result_timeout=5.0)
+    server_exec = SingleThreadedExecutor(context=rclpy_context)
+    server_exec.add_node(server_node)
+    client_exec = make_executor(client_executor, context=rclpy_context)
+    client_exec.add_node(client_node)
+    client = MoveClient(client_node, Move, ACTION)
+    client._goals = slow = _SlowRegistration()
+    calls: list = []
+    try:
+        with spinning(server_exec, client_exec) as errors:
+            assert client.wait_for_server(WAIT)
+            for i in range(GOALS):
+                calls.append(client.send(_goal(i)))
+                until = time.monotonic() + WAIT
+                while sum(not c.event.is_set() for c in calls[-8:]) >= 4:
+                    assert time.monotonic() < until, (f"goal {i}: 4 calls still in flight "
+                                                      f"after {WAIT} s", _warnings(caplog))
+                    time.sleep(0.0002)
+            for i, call in enumerate(calls):
+                assert call.event.wait(WAIT), (f"goal {i} never ended", _warnings(caplog))
+            assert not errors, errors
+        assert slow.registered == GOALS
+        failed = [(i, c.error) for i, c in enumerate(calls) if c.error is not None]
+        assert failed == [], failed[:5]
+        assert [c.result.reply_code for c in calls] == list(range(GOALS))
+        assert all(c.accepted_at for c in calls)
+        assert sorted(ended.get(id(c), 0) for c in calls) == [1] * GOALS, "a call ended twice"
+        assert client.in_flight() == 0
+        assert _warnings(caplog) == []
+    finally:
+        assert client.close()
+        server_exec.shutdown()
+        client_exec.shutdown()
+        client_node.destroy_node()
+        server_node.destroy_node()
