@@ -127,18 +127,6 @@ def _wait_accepted(calls) -> None:
     assert not any(c.event.is_set() for c in calls)
 
 
-def _until_one_is_accepted(client) -> list:
-    calls = []
-    deadline = time.monotonic() + WAIT
-    while not any(c.accepted_at for c in calls) and time.monotonic() < deadline:
-        calls.append(client.send(_goal(99)))
-        end = time.monotonic() + 0.5
-        while not calls[-1].accepted_at and time.monotonic() < end:
-            time.sleep(0.01)
-    assert any(c.accepted_at for c in calls)
-    return calls
-
-
 def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flight(
         rclpy_context, ros_domain_id):
     # Two calls in flight (accepted, their results not yet come: the server never runs
@@ -187,29 +175,24 @@ def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flig
         server_node.destroy_node()
 
 
-def test_the_contexts_shutdown_ends_the_calls_in_flight_and_later_sends(rclpy_context,
-                                                                       ros_domain_id):
+def test_the_contexts_shutdown_ends_the_calls_in_flight_and_later_sends(ros_domain_id):
     # review L5: ff_control's context going down (not through close()) ended the response
     # thread silently; the calls in flight then waited until close(), and a send after it
-    # was still registered to wait for a response no thread takes.
+    # was still registered to wait for a response no thread takes. (The server shares the
+    # client's context, one DDS participant: it goes down with it, and no response comes.)
     import rclpy
     from rclpy.context import Context
 
-    server_node, executor, _accepted = _never_executed_server(rclpy_context,
-                                                              "move_client_outliving")
     own = Context()
     rclpy.init(context=own)
+    server_node, executor, _accepted = _never_executed_server(own, "move_client_outliving")
     node = rclpy.create_node("move_client_context_down", context=own)
     client = MoveClient(node, Move, ACTION)
     try:
         with spinning(executor):
             assert client.wait_for_server(WAIT)
-            # A context of its own is a DDS participant of its own: the server may answer
-            # before it has matched this client's response reader (the response is lost).
-            # Goals until one is answered; then the two.
-            calls = _until_one_is_accepted(client)
-            calls += [client.send(_goal(i)) for i in range(2)]
-            _wait_accepted(calls[-2:])
+            calls = [client.send(_goal(i)) for i in range(2)]
+            _wait_accepted(calls)
             own.try_shutdown()
             for call in calls:
                 assert call.event.wait(WAIT), "a call in flight outlived its context"
