@@ -16,7 +16,10 @@ talks to the bridge over real DDS from another context:
 - the hold is served with no executor spinning (its own wait set and thread), and a hold
   whose D71 reply has not come yet keeps no later hold from the wire;
 - a cancelled move is held as soon as its cancel is accepted, before rclpy marks the goal
-  CANCELING (the bridge's own flag).
+  CANCELING (the bridge's own flag);
+- a goal whose goal callback did not run on its accepted callback's thread is refused (its
+  move is never sent with a baseline taken after the response) and the robot held; a goal
+  callback failing after its send holds the robot and raises.
 
 The first runs as the bridge's main() runs the nodes (the Move server's requests taken one
 at a time on a thread of its own, where a cancel is taken after the check it arrived in:
@@ -410,3 +413,65 @@ def test_a_goals_hold_baseline_is_its_own_even_when_request_ids_are_reused(
     late = [m.t for m in motions_rx(wire, t0) if m.t > held_at]
     assert late == [], (f"a move went out after a hold that followed its goal callback "
                         f"({[s.message for s in sent]})")
+
+
+def test_a_goal_whose_callback_ran_on_another_thread_is_refused_and_the_robot_held(bridge):
+    # review L1. rclpy runs a request's goal callback and its accepted callback in one step
+    # on one thread. Were they ever apart (here the goal callback is made to run on a thread
+    # of its own), the accepted callback finds no check of its goal: sending the move then
+    # (as main did) takes its hold baseline after the goal response, so a hold the client
+    # sends from the response on could not keep it off the wire. The goal is refused
+    # instead, and the robot held: the move the goal callback sent elsewhere has no goal.
+    from concurrent.futures import ThreadPoolExecutor
+
+    from kawasaki_bridge.node import NOT_ITS_THREAD
+
+    probe, wire, node = bridge["probe"], bridge["wire_log"], bridge["node"]
+    server = node._move_server
+    real = server._goal_callback
+    pool = ThreadPoolExecutor(1)
+    server._goal_callback = lambda request: pool.submit(real, request).result(BLOCK_LIMIT)
+    try:
+        t0 = time.monotonic()
+        res = result_of(probe, start_goal(probe, G.KIND_FLANGE_RELATIVE, STEP))
+    finally:
+        server._goal_callback = real
+        pool.shutdown()
+    probe.spin_until(lambda: False, 0.3)
+    moves, holds = motions_rx(wire, t0), holds_rx(wire, t0)
+    assert not res.success and f"{NOT_ITS_THREAD}: not sent" in res.message, res.message
+    assert len(moves) == 1, f"{len(moves)} moves: the accepted callback sent one more"
+    assert holds and holds[0].t > moves[0].t, (moves, holds)
+
+
+class InjectedFault(Exception):
+    pass
+
+
+class _FailingTrace:
+    """The bridge's latency trace, raising once the goal callback's move is sent."""
+
+    def goal_request(self, request) -> None:
+        pass
+
+    def request_seen(self, request) -> int:
+        return 0
+
+    def goal_sent(self, *_stamps) -> None:
+        raise InjectedFault("test: the goal callback fails after its send")
+
+
+def test_a_goal_callback_failing_after_its_send_holds_the_robot_and_raises(bridge,
+                                                                            monkeypatch):
+    # review L2. The move is on the wire; the goal callback then raises (here its trace
+    # hook): no goal response, no goal will follow that move. The robot is held, and the
+    # error still propagates (main(): the bridge's loop thread fails, the bridge stops).
+    probe, wire, node = bridge["probe"], bridge["wire_log"], bridge["node"]
+    monkeypatch.setattr(node, "_trace", _FailingTrace())
+    t0 = time.monotonic()
+    with pytest.raises(InjectedFault):
+        node._on_goal(G(kind=G.KIND_FLANGE_RELATIVE, target=STEP, timeout=30.0))
+    assert probe.spin_until(lambda: holds_rx(wire, t0), 10.0), \
+        "a move whose goal callback failed after the send was not held"
+    moves, holds = motions_rx(wire, t0), holds_rx(wire, t0)
+    assert len(moves) == 1 and holds[0].t > moves[0].t, (moves, holds)

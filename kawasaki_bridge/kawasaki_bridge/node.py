@@ -78,6 +78,8 @@ RESULT_TIMEOUT = 1.0
 #: behind that one); after this many attempts it ends busy.
 CHECK_ATTEMPTS = 3
 HELD_IN_CHECK = "held (Com 9)"   # a move whose check a hold overtook: expected, not an error
+#: A goal accepted without its goal callback's check and send on the same thread: refused.
+NOT_ITS_THREAD = "its goal callback did not run on this thread"
 #: [s] Python's GIL switch interval in the bridge process (main): a thread that wants the GIL
 #: asks for it after this long (Python's default 5 ms). The bridge-hold thread waking for a
 #: hold, and again after its write, waited ~4-5 ms for the GIL behind the node's other
@@ -395,16 +397,33 @@ class BridgeNode(Node):
         with self._running_cv:
             self._running += 1      # stop_io waits for this send from here on
         try:
-            sent = self._send(goal_request)
+            started_ns = time.monotonic_ns()
+            sent = _Sent(started_ns * 1e-9, *self._send_move(goal_request))
         finally:
             with self._running_cv:
                 self._running -= 1
                 self._running_cv.notify_all()
-        # rclpy runs a request's goal callback and, if it is accepted, its accepted callback
-        # in one step on one thread (both plain functions): what was sent waits in that
-        # thread's slot with the request object itself, matched by identity, never by id(),
-        # which a later request reuses once an unaccepted one is collected (REVIEW L7).
-        self._goal_taken.request = (goal_request, sent)
+        try:
+            if self._trace is not None:
+                entry = sent.entry
+                self._trace.goal_sent(started_ns, int(goal_request.kind),
+                                      entry.handle.written_ns if entry is not None else 0,
+                                      self._trace.request_seen(goal_request))
+            # rclpy runs a request's goal callback and, if it is accepted, its accepted
+            # callback in one step on one thread (both plain functions): what was sent waits
+            # in that thread's slot with the request object itself, matched by identity,
+            # never by id(), which a later request reuses once an unaccepted one is
+            # collected (REVIEW L7).
+            self._goal_taken.request = (goal_request, sent)
+        except BaseException:
+            # The move is on the wire and no goal will follow it (this callback raises:
+            # rclpy answers nothing, the bridge's loop stops): hold it (review L2).
+            if sent.entry is not None:
+                self.get_logger().error(
+                    f"the Move goal callback failed after its move (command "
+                    f"{sent.entry.handle.id}) was sent: holding")
+                self._hold("a Move goal callback failed after its move was sent")
+            raise
         return GoalResponse.ACCEPT
 
     def _take_slot(self) -> tuple | None:
@@ -441,27 +460,22 @@ class BridgeNode(Node):
         """
         sent = self._taken_send(goal_handle.request)
         if sent is None:        # the goal callback ran on another thread (not rclpy's way)
-            with self._running_cv:
-                self._running += 1
-            try:
-                sent = self._send(goal_handle.request, goal_handle)
-            finally:
-                with self._running_cv:
-                    self._running -= 1
-                    self._running_cv.notify_all()
+            sent = self._unmatched(goal_handle.request, "accepted callback")
         with self._goals_lock:
             self._sent[_goal_key(goal_handle)] = sent
         goal_handle.execute()
 
-    def _send(self, goal, goal_handle=None, holds_at_goal: int | None = None) -> _Sent:
-        started_ns = time.monotonic_ns()
-        sent = _Sent(started_ns * 1e-9, *self._send_move(goal, goal_handle, holds_at_goal))
-        if self._trace is not None:
-            entry = sent.entry
-            self._trace.goal_sent(started_ns, int(goal.kind),
-                                  entry.handle.written_ns if entry is not None else 0,
-                                  self._trace.request_seen(goal))
-        return sent
+    def _unmatched(self, goal, where: str) -> _Sent:
+        """What a goal whose goal callback did not run on this thread does: nothing is sent
+        (review L1). Sent now, the move's hold baseline would be taken after the goal
+        response, so a hold the client sent from the response on could not keep it off the
+        wire; and a goal callback that ran elsewhere may have sent a move no goal follows:
+        the robot is held. The goal ends at once, refused."""
+        message = f"{NOT_ITS_THREAD}: not sent"
+        self.get_logger().error(f"Move goal ({where}): {message}; holding")
+        self._hold(f"a Move goal whose goal callback did not run on its thread ({where})")
+        return _Sent(time.monotonic(), None, 0, message, Move.Result.REPLY_NONE,
+                     self.client.state().joints)
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         # Wake the goal's execute loop now: it sends the hold (Com 9) and ends the goal.
@@ -509,8 +523,7 @@ class BridgeNode(Node):
         self._stop_loop()       # the results went out (from the goal threads)
         return ended
 
-    def _send_move(self, goal, goal_handle=None, holds_at_goal: int | None = None
-                   ) -> tuple[_InFlight | None, int, str, int, tuple]:
+    def _send_move(self, goal) -> tuple[_InFlight | None, int, str, int, tuple]:
         """Check and send one Move goal, queued behind the motions in flight.
 
         Returns (entry, holds, message, reply code, joints before): entry None when nothing
@@ -521,12 +534,12 @@ class BridgeNode(Node):
         The target check runs outside the send lock (a hold is never kept from the wire by
         it); the move is sent only if, when the check is done, no hold came and no other
         move was sent meanwhile (then it is checked again, from the new last target), and
-        its goal was not cancelled nor the node closing: nothing is sent after a goal ended
-        or after a hold. ``holds_at_goal`` is the hold count when the goal request was
-        taken (before its response went out): a hold since then keeps the move off the wire.
+        the node is not closing: nothing is sent after a hold. It runs in the goal callback,
+        before the goal's response: the hold count is taken at its first attempt, and no
+        cancel can come for a goal its client has no handle of yet.
         """
         kind = int(goal.kind)
-        holds = holds_at_goal
+        holds = None
         for _ in range(CHECK_ATTEMPTS):
             with self._send_lock:
                 state = self.client.state()
@@ -558,9 +571,6 @@ class BridgeNode(Node):
                 if self._holds != holds:
                     return (None, holds, f"{HELD_IN_CHECK} during its target check: not sent",
                             Move.Result.REPLY_NONE, joints)
-                if goal_handle is not None and self._cancel_requested(goal_handle):
-                    return (None, holds, "cancelled during its target check: not sent",
-                            Move.Result.REPLY_NONE, joints)
                 if self._closing:
                     return (None, holds, "the bridge is stopping: not sent",
                             Move.Result.REPLY_NONE, joints)
@@ -584,7 +594,7 @@ class BridgeNode(Node):
         with self._goals_lock:
             sent = self._sent.pop(key, None)
         if sent is None:        # accepted elsewhere than _on_accepted (not in this node)
-            sent = self._send(goal, goal_handle)
+            sent = self._unmatched(goal, "execute callback")
         started, entry, holds = sent.started, sent.entry, sent.holds
         message, code, joints = sent.message, sent.code, sent.joints
         if entry is None:
