@@ -450,7 +450,10 @@ class GoalRunner(StreamingMoves, WaitingMoves):
             late = [c for c in pending if c.accepted_at >= held_at and id(c) not in held]
             if late:
                 held.update(id(c) for c in late)
-                self.mover.hold(f"{why}: a move reached the bridge after the hold")
+                # The bridge sends a move before it answers the goal: accepted after the
+                # hold, it may have been on the wire before it (and dropped by it).
+                self.mover.hold(f"{why}: a move accepted after the hold (it may have been "
+                                "sent before it, and dropped by it)")
             if all(c.event.is_set() for c in pending):
                 return
             left = deadline - self.clock.monotonic()
