@@ -536,7 +536,7 @@ class BridgeNode(Node):
         move was sent meanwhile (then it is checked again, from the new last target), and
         the node is not closing: nothing is sent after a hold. It runs in the goal callback,
         before the goal's response: the hold count is taken at its first attempt, and no
-        cancel can come for a goal its client has no handle of yet.
+        cancel can reach the goal (rclpy makes its goal handle only after this returns).
         """
         kind = int(goal.kind)
         holds = None
