@@ -2,8 +2,9 @@
 ActionServer (and raw services where the server's answer must be one a stock server rarely
 gives): the responses are taken on the client's own thread, so they complete the goal
 thread's calls while the node's executor is blocked; a raise in the response handling ends
-that thread with on_error and ends every call in flight with the error; close() ends the
-calls still in flight; a result the server no longer keeps is an error."""
+that thread with on_error and ends every call in flight with the error; close(), and the
+context's shutdown, end the calls still in flight; a result the server no longer keeps is an
+error."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from action_msgs.msg import GoalStatus
 from rclpy.action import ActionServer
 
 from ff_control.bridge_mover import BridgeMover
-from ff_control.move_client import EXPIRED, MoveClient
+from ff_control.move_client import CONTEXT_DOWN, EXPIRED, MoveClient
 from ff_control.node import make_executor
 from ff_interfaces.action import Move
 from support import spinning
@@ -107,10 +108,33 @@ def test_move_results_reach_the_goal_thread_while_the_nodes_executor_is_blocked(
         client_node.destroy_node()
 
 
+def _never_executed_server(rclpy_context, name: str):
+    """A stock ActionServer on ACTION whose goals are accepted and never executed: their
+    results stay asked for (calls in flight) until the test ends."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node(name, context=rclpy_context)
+    accepted: list = []
+    ActionServer(node, Move, ACTION, _execute, handle_accepted_callback=accepted.append)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    return node, executor, accepted
+
+
+def _wait_accepted(calls) -> None:
+    _wait_ready(lambda: all(c.accepted_at for c in calls))
+    assert not any(c.event.is_set() for c in calls)
+
+
 def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flight(
-        server, rclpy_context):
+        rclpy_context, ros_domain_id):
+    # Two calls in flight (accepted, their results not yet come: the server never runs
+    # them) when the third goal's response raises: all three end with the error (review L6).
     import rclpy
 
+    server_node, executor, _accepted = _never_executed_server(rclpy_context,
+                                                              "move_client_holding")
     node = rclpy.create_node("move_client_raising", context=rclpy_context)
     responses = []
     errors: list[BaseException] = []
@@ -123,26 +147,65 @@ def test_a_raise_in_the_response_handling_ends_the_thread_and_every_call_in_flig
     client = MoveClient(node, Move, ACTION, on_goal_response=on_goal_response,
                         on_error=errors.append)
     try:
-        assert client.wait_for_server(WAIT)
-        first = [client.send(_goal(i)) for i in range(2)]
-        for call in first:
-            assert call.event.wait(WAIT)
-            assert call.error is None and call.result.success
-        third = client.send(_goal(2))
-        assert third.event.wait(WAIT)
-        assert "ValueError('injected in the third goal response')" in third.error
-        deadline = time.monotonic() + WAIT
-        while not errors and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(errors) == 1 and isinstance(errors[0], ValueError)
-        assert client.error is errors[0]
-        later = client.send(_goal(3))       # nothing is sent once the thread has died
-        assert later.event.is_set()
-        assert "Move response thread died: ValueError" in later.error
-        assert client.in_flight() == 0
+        with spinning(executor) as server_errors:
+            assert client.wait_for_server(WAIT)
+            first = [client.send(_goal(i)) for i in range(2)]
+            _wait_accepted(first)
+            assert client.in_flight() == 2
+            third = client.send(_goal(2))
+            for call in [*first, third]:
+                assert call.event.wait(WAIT), "a call in flight outlived its response thread"
+                assert "Move response thread died: ValueError('injected in the third goal " \
+                       "response')" in call.error, call.error
+                assert call.result is None
+            deadline = time.monotonic() + WAIT
+            while not errors and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert len(errors) == 1 and isinstance(errors[0], ValueError)
+            assert client.error is errors[0]
+            later = client.send(_goal(3))       # nothing is sent once the thread has died
+            assert later.event.is_set()
+            assert "Move response thread died: ValueError" in later.error
+            assert client.in_flight() == 0
+            assert not server_errors, server_errors
     finally:
         assert client.close()
+        executor.shutdown()
         node.destroy_node()
+        server_node.destroy_node()
+
+
+def test_the_contexts_shutdown_ends_the_calls_in_flight_and_later_sends(ros_domain_id):
+    # review L5: ff_control's context going down (not through close()) ended the response
+    # thread silently; the calls in flight then waited until close(), and a send after it
+    # was still registered to wait for a response no thread takes. (The server shares the
+    # client's context, one DDS participant: it goes down with it, and no response comes.)
+    import rclpy
+    from rclpy.context import Context
+
+    own = Context()
+    rclpy.init(context=own)
+    server_node, executor, _accepted = _never_executed_server(own, "move_client_outliving")
+    node = rclpy.create_node("move_client_context_down", context=own)
+    client = MoveClient(node, Move, ACTION)
+    try:
+        with spinning(executor):
+            assert client.wait_for_server(WAIT)
+            calls = [client.send(_goal(i)) for i in range(2)]
+            _wait_accepted(calls)
+            own.try_shutdown()
+            for call in calls:
+                assert call.event.wait(WAIT), "a call in flight outlived its context"
+                assert call.error == CONTEXT_DOWN and call.result is None
+            later = client.send(_goal(3))
+            assert later.event.is_set() and later.error == CONTEXT_DOWN
+            assert client.in_flight() == 0
+    finally:
+        own.try_shutdown()
+        assert client.close()
+        executor.shutdown()
+        node.destroy_node()
+        server_node.destroy_node()
 
 
 def test_close_ends_the_calls_in_flight_with_an_error(rclpy_context, ros_domain_id):
@@ -246,3 +309,90 @@ def test_the_move_trace_writes_one_line_per_result(server, rclpy_context, monkey
     assert len(rows) == 3 and all(len(row) == 4 for row in rows)
     assert len({row[0] for row in rows}) == 3 and all(len(row[0]) == 32 for row in rows)
     assert all(int(value) > 0 for row in rows for value in row[1:])
+
+
+GOALS = 1000
+SLOW_EVERY = 5      # every 5th goal request pauses between its send and its registration
+
+
+class _SlowRegistration(dict):
+    """MoveClient's registry of goal requests, pausing before every SLOW_EVERY-th entry,
+    i.e. after that request went out: were sending and registering not one step under the
+    lock the response thread's lookup takes, that response would be taken first and dropped
+    ("a Move goal response matched no request", rclpy#1123's race)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.registered = 0
+
+    def __setitem__(self, sequence, entry) -> None:
+        self.registered += 1
+        if self.registered % SLOW_EVERY == 0:
+            time.sleep(0.005)
+        super().__setitem__(sequence, entry)
+
+
+def _warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.name == "ff_control.move_client"][:5]
+
+
+@pytest.mark.parametrize("client_executor", ["single_threaded", "events"])
+def test_goals_sent_from_another_thread_all_end_once_with_their_own_result(
+        rclpy_context, ros_domain_id, client_executor, monkeypatch, caplog):
+    """review N2: MoveClient under stress (as tests/ff_control/test_action_client.py does for
+    LockedActionClient): GOALS goals sent from the test's thread (ff_control's goal thread),
+    at most 4 in flight, the client's node spun by each executor ff_control can use (which
+    must never take these responses); every call ends exactly once, with its own result."""
+    import logging
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ff_control import mover
+
+    ended: dict[int, int] = {}      # id(call) -> times done() was called
+    real_done = mover.MoveCall.done
+
+    def counted(call, *args, **kwargs) -> None:
+        ended[id(call)] = ended.get(id(call), 0) + 1
+        real_done(call, *args, **kwargs)
+
+    monkeypatch.setattr(mover.MoveCall, "done", counted)
+    caplog.set_level(logging.WARNING, logger="ff_control.move_client")
+    server_node = rclpy.create_node("move_client_stress_server", context=rclpy_context)
+    client_node = rclpy.create_node("move_client_stress_client", context=rclpy_context)
+    ActionServer(server_node, Move, ACTION, _execute, result_timeout=5.0)
+    server_exec = SingleThreadedExecutor(context=rclpy_context)
+    server_exec.add_node(server_node)
+    client_exec = make_executor(client_executor, context=rclpy_context)
+    client_exec.add_node(client_node)
+    client = MoveClient(client_node, Move, ACTION)
+    client._goals = slow = _SlowRegistration()
+    calls: list = []
+    try:
+        with spinning(server_exec, client_exec) as errors:
+            assert client.wait_for_server(WAIT)
+            for i in range(GOALS):
+                calls.append(client.send(_goal(i)))
+                until = time.monotonic() + WAIT
+                while sum(not c.event.is_set() for c in calls[-8:]) >= 4:
+                    assert time.monotonic() < until, (f"goal {i}: 4 calls still in flight "
+                                                      f"after {WAIT} s", _warnings(caplog))
+                    time.sleep(0.0002)
+            for i, call in enumerate(calls):
+                assert call.event.wait(WAIT), (f"goal {i} never ended", _warnings(caplog))
+            assert not errors, errors
+        assert slow.registered == GOALS
+        failed = [(i, c.error) for i, c in enumerate(calls) if c.error is not None]
+        assert failed == [], failed[:5]
+        assert [c.result.reply_code for c in calls] == list(range(GOALS))
+        assert all(c.accepted_at for c in calls)
+        assert sorted(ended.get(id(c), 0) for c in calls) == [1] * GOALS, "a call ended twice"
+        assert client.in_flight() == 0
+        assert _warnings(caplog) == []
+    finally:
+        assert client.close()
+        server_exec.shutdown()
+        client_exec.shutdown()
+        client_node.destroy_node()
+        server_node.destroy_node()
