@@ -5,6 +5,16 @@
   - one UDPv4 transport whitelisted to 127.0.0.1, no built-in transports (no SHM, no other NICs);
   - discovery by unicast to the initial peer 127.0.0.1; maxInitialPeersRange covers the
     participant IDs of every process of the cell (sim, bridge, sensor, control, recorder, CLI…).
+  - ff_control's three per-sample monitoring topics (500 Hz, reliable): their writers keep a
+    sample sent to a reliable reader "underway" for 5 ms (nackSupressionDuration, Fast DDS's
+    default 0). With 0, every sample sent to each reliable reader (a recorder, `ros2 topic
+    echo`, rosbag2, Foxglove) arms a zero-delay timer that wakes the writer's event thread
+    and takes the writer's lock against the publishing thread (~2 wake-ups per sample per
+    reader); with 5 ms it fires once per 5 ms. A lost sample is still repaired, at most 5 ms
+    later (a NACK for a sample underway is answered after it). rmw_fastrtps loads a profile
+    named after the topic for its writer and sets history, depth, reliability, durability and
+    the publish mode from ROS QoS over it: only the writer times here take effect.
+    Best-effort readers (tests' and tools' CellClient, the benches) see no change.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -49,4 +59,31 @@
       </defaultUnicastLocatorList>
     </rtps>
   </participant>
+
+  <data_writer profile_name="/ff_control/wrench_compensated">
+    <times>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>5000000</nanosec>
+      </nackSupressionDuration>
+    </times>
+  </data_writer>
+
+  <data_writer profile_name="/ff_control/wrench_base">
+    <times>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>5000000</nanosec>
+      </nackSupressionDuration>
+    </times>
+  </data_writer>
+
+  <data_writer profile_name="/ff_control/reduced_moments">
+    <times>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>5000000</nanosec>
+      </nackSupressionDuration>
+    </times>
+  </data_writer>
 </profiles>

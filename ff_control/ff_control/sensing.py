@@ -54,6 +54,12 @@ from ff_interfaces.msg import ControllerStatus, JointMoments
 # backlog (the loop must see the wrench of the pose it is at).
 SENSOR_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
+#: The three per-sample monitoring topics: compensated (ft_sensor), base_link, reduced moments.
+#: Reliable, depth 10 (a default-QoS subscriber matches; recorders and ``ros2 topic echo``
+#: adapt to reliable); config/fastdds_loopback.xml has a writer profile named after each.
+MONITORING_TOPICS = ("/ff_control/wrench_compensated", "/ff_control/wrench_base",
+                     "/ff_control/reduced_moments")
+
 
 @dataclass
 class Pipeline:
@@ -117,9 +123,10 @@ class SensingNode(Node):
         self._trace = trace.samples_from_env()      # None unless benchmarking
         state_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         pub = self.create_publisher
-        self._pub_comp = pub(WrenchStamped, "/ff_control/wrench_compensated", 10)
-        self._pub_base = pub(WrenchStamped, "/ff_control/wrench_base", 10)
-        self._pub_moments = pub(JointMoments, "/ff_control/reduced_moments", 10)
+        comp_topic, base_topic, moments_topic = MONITORING_TOPICS
+        self._pub_comp = pub(WrenchStamped, comp_topic, 10)
+        self._pub_base = pub(WrenchStamped, base_topic, 10)
+        self._pub_moments = pub(JointMoments, moments_topic, 10)
         self._pub_ctrl_wrench = pub(WrenchStamped, "/kawasaki/controller_wrench", 10)
         self._reader = WrenchStampedReader()
         # geometry_msgs/PoseStamped: position x, y, z and orientation x, y, z, w after the
