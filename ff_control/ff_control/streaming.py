@@ -278,7 +278,17 @@ class StreamingMoves:
                             self.log.info("increment dropped: a release hold came while "
                                           "it was computed")
                 run.handle.publish_feedback(loop.cycles, increment.error, increment.target)
-                continue
+                # Straight to the wait, not back to the top: nothing the top's pass would
+                # act on now goes unseen until the next wake-up. The next cycle is not due
+                # before cycle_period; a failed or busy move, a released increment's
+                # events, the goal's end and a cancel set the wake-up (the wait returns at
+                # once); a successful end is taken by the next sample that can start a
+                # cycle, as when it ends during the wait; the time-based ends are slept
+                # to; the let-go is the sample thread's watch (orientation goals: every
+                # sample wakes this one). That pass (an observation, the end checks, the
+                # reap and the release watch) cost ~120 µs of ff_control's CPU per
+                # increment in the cell, cold.
+                now = self.clock.monotonic()
             # The goal's end, a cancel request, a failed move and a sample that can start a
             # cycle wake it (position goals: GoalRunner.on_sample asks of each sample
             # whether it can start a cycle, then checks the wrench limits and the let-go),

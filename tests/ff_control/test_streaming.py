@@ -675,3 +675,47 @@ def test_a_wrench_limit_on_the_sample_thread_ends_the_goal_only_between_two_send
         sample.join(WAIT)
         assert run.ended is not None and run.ended.reason == Reason.FORCE_LIMIT
     assert mover.kinds() == ["hold", "hold"]
+
+
+def test_after_a_send_the_goal_thread_goes_straight_to_its_wait():
+    """Issue 16, section 4 (CPU per increment): a send is followed by the wait, not by a
+    second pass over the top of the loop (an observation, the end checks, the reap, the
+    release watch: ~120 µs per increment in the cell, cold): every pass but the first
+    begins with a wake-up. What that pass would have seen still ends the goal: a move that
+    fails at once (its event wakes the wait) and a cancel."""
+    runner, mover, averager = streaming(behaviour="pending", average_samples=1)
+    steps: list[str] = []       # "p": a pass over the loop's top, "w": a wait
+    reap, wait_wake = runner._reap, runner._wait_wake
+
+    def counted_reap(run):
+        steps.append("p")
+        return reap(run)
+
+    def counted_wait(run, timeout=POLL):
+        steps.append("w")
+        wait_wake(run, timeout)
+
+    runner._reap, runner._wait_wake = counted_reap, counted_wait
+    with pushed(runner, averager, 20.0) as (_, run):
+        wait_for(lambda: len(mover.calls) >= 2)         # two sends: the queue is full
+        time.sleep(0.05)
+        sent = len(mover.calls)
+        passes = "".join(steps)
+        assert "pp" not in passes, passes
+        mover.calls[0].done(MoveResult(False, 2, "JT1 out of limits"))
+        outcome = run.result()
+    assert outcome.reason == Reason.MOVE_FAILED and "JT1 out of limits" in outcome.message
+    assert len(mover.calls) == sent and "hold" in mover.kinds()
+
+
+def test_a_move_that_fails_within_its_send_ends_the_goal_at_once():
+    """The failure's wake-up stands in for the pass after the send: a move refused before
+    its send returns ends the goal without waiting for a sample or a timeout."""
+    runner, mover, averager = streaming(behaviour="refuse", average_samples=1,
+                                        sensor_timeout=5.0, status_timeout=5.0)
+    started = time.monotonic()
+    with pushed(runner, averager, 20.0) as (_, run):
+        outcome = run.result()
+    assert outcome.reason == Reason.MOVE_FAILED
+    assert len(mover.calls) == 1
+    assert time.monotonic() - started < 2.0     # not the 5 s timeouts
