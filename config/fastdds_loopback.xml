@@ -10,8 +10,11 @@
     default 0). With 0, every sample sent to each reliable reader (a recorder, `ros2 topic
     echo`, rosbag2, Foxglove) arms a zero-delay timer that wakes the writer's event thread
     and takes the writer's lock against the publishing thread (~2 wake-ups per sample per
-    reader); with 5 ms it fires once per 5 ms. A lost sample is still repaired, at most 5 ms
-    later (a NACK for a sample underway is answered after it). rmw_fastrtps loads a profile
+    reader); with 5 ms it fires once per 5 ms. A NACK that arrives within 5 ms of a sample's
+    send is ignored: a lost sample is repaired when the reader asks again, on the writer's
+    next heartbeat (piggybacked, or the 3 s period), while it is still among the writer's 10
+    kept samples (20 ms at 500 Hz); under heavy load a reliable reader may now miss one that
+    it would have got. rmw_fastrtps loads a profile
     named after the topic for its writer and sets history, depth, reliability, durability and
     the publish mode from ROS QoS over it: only the writer times here take effect.
     Best-effort readers (tests' and tools' CellClient, the benches) see no change.

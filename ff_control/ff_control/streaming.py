@@ -183,7 +183,8 @@ class StreamingMoves:
         ran = [c for c in run.overtaken if c.accepted_at or (c.result and c.result.success)]
         run.overtaken = []
         if ran:
-            self.mover.hold("released: a queued increment reached the bridge after the hold")
+            self.mover.hold("released: a queued increment accepted after the hold "
+                            "(it may have been sent before it)")
 
 
     def _run_streaming(self, run: _Run) -> LoopEnded:
